@@ -1,0 +1,128 @@
+"""The public API: ``train(config)``, ``Agent.load(run_dir)``, ``agent.act(obs)``."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from idsrl import acting
+from idsrl.checkpoint import load_latest, read_checkpoint
+from idsrl.config import Config, from_json_dict, resolve
+from idsrl.errors import ConfigError
+from idsrl.learner import EnsembleLearner
+from idsrl.trainer import ActionScaler, Trainer, build_env, env_dims, evaluate_policy, resolve_device
+
+# Fields a resumed run may change; any other difference would make it a different run.
+RESUMABLE_CHANGES = frozenset(
+    {"steps", "progress", "tensorboard", "device", "out", "checkpoint_every"}
+)
+
+
+class Agent:
+    """A trained ensemble with its action scaling: acts greedily or explores."""
+
+    def __init__(self, learner: EnsembleLearner, action_space: gym.spaces.Box) -> None:
+        self.learner = learner
+        self.config = learner.config
+        self.action_space = action_space
+        self._scaler = ActionScaler(action_space)
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "auto") -> Agent:
+        """Load the newest checkpoint of a run directory, or a checkpoint file."""
+        path = Path(path)
+        state = read_checkpoint(path) if path.is_file() else load_latest(path)[0]
+        config = dataclasses.replace(from_json_dict(state["config"]), device=device)
+        env = build_env(config)
+        try:
+            obs_dim, act_dim = env_dims(env)
+            assert isinstance(env.action_space, gym.spaces.Box)
+            learner = EnsembleLearner(config, obs_dim, act_dim, resolve_device(device))
+            learner.load_state_dict(state["learner"])
+            return cls(learner, env.action_space)
+        finally:
+            env.close()
+
+    def act(self, obs: np.ndarray, explore: bool = False) -> np.ndarray:
+        """The env action for one observation: greedy by default, the behaviour rule if
+        ``explore`` (IDS, UCB or sampling, as configured)."""
+        tensor = torch.as_tensor(obs, dtype=torch.float32, device=self.learner.device)
+        rule = acting.explore_action if explore else acting.greedy_action
+        return self._scaler.to_env(rule(self.learner, tensor).cpu().numpy())
+
+    def evaluate(self, episodes: int = 10, seed: int = 10_000) -> dict[str, float]:
+        """Greedy returns on a fresh env of the agent's task (sparse and dense)."""
+        env = build_env(self.config)
+        try:
+            return evaluate_policy(self.act, env, episodes, seed)
+        finally:
+            env.close()
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the agent and one metrics row per evaluation."""
+
+    agent: Agent
+    metrics: list[dict[str, float]]
+    run_dir: Path | None
+
+
+def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> TrainResult:
+    """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
+    resolved = resolve(config)
+    run_dir = None if resolved.out is None else Path(resolved.out)
+    if run_dir is not None:
+        _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
+    trainer = Trainer(resolved, resume=resume)
+    try:
+        metrics = trainer.train()
+    finally:
+        trainer.env.close()
+        trainer.eval_env.close()
+    assert isinstance(trainer.env.action_space, gym.spaces.Box)
+    return TrainResult(Agent(trainer.learner, trainer.env.action_space), metrics, run_dir)
+
+
+def _check_run_dir(run_dir: Path, config: Config, *, resume: bool, overwrite: bool) -> None:
+    has_run = (run_dir / "config.json").exists() or (run_dir / "checkpoints").exists()
+    if resume:
+        if not (run_dir / "checkpoints").is_dir():
+            raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/")
+        state = load_latest(run_dir)[0]
+        saved = resolve(from_json_dict(state["config"]))
+        _check_same_run(saved, config)
+        return
+    if has_run and not overwrite:
+        raise ConfigError(
+            f"{run_dir} already holds a run; pass --resume to continue it or --overwrite to "
+            "replace it"
+        )
+    if has_run and overwrite:
+        import shutil
+
+        for name in ("checkpoints", "tb"):
+            shutil.rmtree(run_dir / name, ignore_errors=True)
+        for name in ("metrics.csv", "config.json"):
+            (run_dir / name).unlink(missing_ok=True)
+
+
+def _check_same_run(saved: Config, new: Config) -> None:
+    a, b = dataclasses.asdict(saved), dataclasses.asdict(new)
+    changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_CHANGES)
+    if changed:
+        details = ", ".join(f"{k}: {a[k]!r} -> {b[k]!r}" for k in changed)
+        raise ConfigError(f"the resumed config differs from the saved run in {details}")
+
+
+def resume_config(run_dir: str | Path, **changes: Any) -> Config:
+    """The saved config of a run, with ``changes`` (e.g. ``steps=...``) applied."""
+    state = load_latest(Path(run_dir))[0]
+    config = from_json_dict(state["config"])
+    return dataclasses.replace(config, out=Path(run_dir), **changes)

@@ -1,0 +1,92 @@
+"""Checkpoint files: checksummed, written atomically, the last two kept.
+
+A file is ``MAGIC + sha256(payload) + payload`` where the payload is a ``torch.save`` of a
+dict. A truncated or corrupted file fails the checksum and is reported, never half-loaded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import re
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from idsrl.errors import CheckpointError
+from idsrl.io import atomic_write_bytes
+
+MAGIC = b"IDSRLCK1"
+FORMAT_VERSION = 1
+KEEP = 2
+_NAME = re.compile(r"^checkpoint-(\d+)\.pt$")
+
+
+def checkpoint_path(run_dir: Path, step: int) -> Path:
+    """Where the checkpoint of ``step`` lives in a run directory."""
+    return Path(run_dir) / "checkpoints" / f"checkpoint-{step:010d}.pt"
+
+
+def list_checkpoints(run_dir: Path) -> list[Path]:
+    """The run's checkpoint files, newest first."""
+    folder = Path(run_dir) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := _NAME.match(p.name))]
+    return [p for _, p in sorted(found, reverse=True)]
+
+
+def save_checkpoint(run_dir: Path, step: int, state: dict[str, Any]) -> Path:
+    """Write ``state`` as the checkpoint of ``step``; delete all but the newest ``KEEP``."""
+    buffer = io.BytesIO()
+    torch.save({"format_version": FORMAT_VERSION, **state}, buffer)
+    payload = buffer.getvalue()
+    path = checkpoint_path(run_dir, step)
+    atomic_write_bytes(path, MAGIC + hashlib.sha256(payload).digest() + payload)
+    for old in list_checkpoints(run_dir)[KEEP:]:
+        old.unlink(missing_ok=True)
+    return path
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """Load one checkpoint file, verifying its header and checksum."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from exc
+    head = len(MAGIC) + 32
+    if len(data) < head or not data.startswith(MAGIC):
+        raise CheckpointError(f"{path} is not an idsrl checkpoint (bad header or truncated)")
+    digest, payload = data[len(MAGIC) : head], data[head:]
+    if hashlib.sha256(payload).digest() != digest:
+        raise CheckpointError(f"{path} is corrupt or truncated (checksum mismatch)")
+    try:
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
+    except Exception as exc:  # a valid checksum over an unreadable payload
+        raise CheckpointError(f"cannot unpickle checkpoint {path}: {exc}") from exc
+    if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} has an unsupported checkpoint format")
+    return state
+
+
+def load_latest(run_dir: Path) -> tuple[dict[str, Any], Path]:
+    """The newest readable checkpoint of a run, falling back (with a warning) past bad ones."""
+    candidates = list_checkpoints(run_dir)
+    if not candidates:
+        raise CheckpointError(f"no checkpoint in {Path(run_dir) / 'checkpoints'}")
+    errors: list[str] = []
+    for path in candidates:
+        try:
+            state = read_checkpoint(path)
+        except CheckpointError as exc:
+            errors.append(str(exc))
+            continue
+        if errors:
+            warnings.warn(
+                f"skipped unreadable checkpoint(s) ({'; '.join(errors)}); using {path}",
+                stacklevel=2,
+            )
+        return state, path
+    raise CheckpointError("no readable checkpoint: " + "; ".join(errors))

@@ -1,0 +1,23 @@
+"""Exceptions that carry a user-facing message (the CLI prints them without a traceback)."""
+
+from __future__ import annotations
+
+
+class IdsrlError(Exception):
+    """Base class of every error idsrl raises on purpose."""
+
+
+class ConfigError(IdsrlError, ValueError):
+    """An invalid configuration or command-line value."""
+
+
+class EnvError(IdsrlError, ValueError):
+    """An environment that idsrl cannot train on (unknown id, discrete actions, ...)."""
+
+
+class CheckpointError(IdsrlError):
+    """A checkpoint that is missing, truncated or corrupt."""
+
+
+class NonFiniteError(IdsrlError, FloatingPointError):
+    """A NaN or inf appeared in a loss, a Q value or an observation."""

@@ -1,0 +1,270 @@
+"""The one ensemble learner. IDS, SAC, REDQ and SUNRISE differ only in its configuration.
+
+Learning only: targets, losses and optimizer steps (SPEC §3-§5). Choosing actions lives in
+:mod:`idsrl.acting`, the environment loop in :mod:`idsrl.trainer`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from idsrl import formulas as fm
+from idsrl.buffer import Batch, ReplayBuffer
+from idsrl.config import Config
+from idsrl.nets import EnsembleActor, EnsembleCritic, polyak_update
+
+
+def _adam(params: list[Tensor], lr: float, device: torch.device) -> torch.optim.Adam:
+    # One optimizer per module kind; the fused kernel on CUDA, the multi-tensor one on CPU.
+    if device.type == "cuda":
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+@dataclass
+class UpdateStats:
+    """Running sums kept on the device (no host sync per update); read with :meth:`drain`."""
+
+    critic_loss: Tensor
+    actor_loss: Tensor
+    alpha_loss: Tensor
+    target_var: Tensor
+    q_mean: Tensor
+    q_std: Tensor
+    critic_updates: int = 0
+    actor_updates: int = 0
+    env_steps: int = 0
+
+
+class EnsembleLearner:
+    """Actor, critic and target-critic ensembles with per-member temperatures."""
+
+    def __init__(self, config: Config, obs_dim: int, act_dim: int, device: torch.device) -> None:
+        assert config.num_members is not None and config.critics_per_member is not None
+        self.config = config
+        self.device = device
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.n = config.num_members
+        self.per = config.critics_per_member
+        self.num_critics = self.n * self.per
+        self.target_entropy = (
+            float(-act_dim) if config.target_entropy is None else config.target_entropy
+        )
+        init = torch.Generator().manual_seed(config.seed)
+        hidden = config.hidden_sizes
+        self.actor = EnsembleActor(self.n, obs_dim, act_dim, hidden, init).to(device)
+        self.critic = EnsembleCritic(self.num_critics, obs_dim, act_dim, hidden, init).to(device)
+        self.target_critic = EnsembleCritic(self.num_critics, obs_dim, act_dim, hidden).to(device)
+        self.target_critic.load_state_dict(self.critic.state_dict())
+        self.target_critic.requires_grad_(False)
+        self.log_alpha = torch.full(
+            (self.n,), float(torch.tensor(config.init_alpha).log()), device=device
+        ).requires_grad_(True)
+        self.actor_opt = _adam(list(self.actor.parameters()), config.actor_lr, device)
+        self.critic_opt = _adam(list(self.critic.parameters()), config.critic_lr, device)
+        self.alpha_opt = _adam([self.log_alpha], config.alpha_lr, device)
+        # Noise for actions, target subsets and the dynamic-UTD coin, on the learner's device.
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(config.seed + 1)
+        # Member index of every critic (member-major order).
+        self.critic_member = torch.arange(self.n, device=device).repeat_interleave(self.per)
+        self.stats = self._zero_stats()
+
+    # --- policy sampling ------------------------------------------------------------------
+
+    def sample_actions(self, obs: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Reparameterised actions of every member: ``(a, pre_tanh, log_pi, mean, log_std)``.
+
+        ``a`` and the rest are ``[N, B, A]``; ``log_pi`` is ``[N, B]``.
+        """
+        mean, log_std = self.actor(obs)
+        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
+        pre_tanh = mean + log_std.exp() * noise
+        log_pi = fm.squashed_gaussian_log_prob(pre_tanh, mean, log_std)
+        return torch.tanh(pre_tanh), pre_tanh, log_pi, mean, log_std
+
+    def _subset(self, size: int) -> Tensor:
+        return torch.randperm(size, generator=self.generator, device=self.device)[
+            : self.config.target_subset
+        ]
+
+    # --- critic ---------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def targets(self, batch: Batch) -> tuple[Tensor, Tensor | None]:
+        """SPEC §3 targets ``y`` ``[N, B]``, and SUNRISE's backup weight ``[B]`` (or None)."""
+        c = self.config
+        next_a, pre_tanh, log_pi, mean, log_std = self.sample_actions(batch.next_obs)
+        alpha = self.log_alpha.detach().exp()
+        own_entropy = (alpha.unsqueeze(-1) * log_pi).unsqueeze(0)  # [1, N, B]
+        batch_size = batch.reward.shape[0]
+        if c.target_pool == "ensemble":
+            subset = self._subset(self.num_critics)  # critic ids, shared by all members i
+            m = subset.shape[0]
+            flat_a = next_a.reshape(1, self.n * batch_size, self.act_dim).expand(m, -1, -1)
+            flat_obs = batch.next_obs.repeat(self.n, 1).unsqueeze(0)
+            next_q = self.target_critic(flat_obs, flat_a, index=subset).view(m, self.n, -1)
+            if c.entropy_term == "member":
+                j = self.critic_member[subset]
+                log_pi_j = fm.squashed_gaussian_log_prob(
+                    pre_tanh.unsqueeze(0), mean[j].unsqueeze(1), log_std[j].unsqueeze(1)
+                )  # [M, N, B]: log pi_j(a'_i | s')
+                entropy = alpha[j].view(m, 1, 1) * log_pi_j
+            else:
+                entropy = own_entropy
+        else:
+            s = self._subset(self.per)  # positions within each member's own critics
+            m = s.shape[0]
+            index = (torch.arange(self.n, device=self.device).unsqueeze(1) * self.per + s).flatten()
+            own_a = next_a.unsqueeze(1).expand(-1, m, -1, -1).reshape(self.n * m, -1, self.act_dim)
+            next_q = self.target_critic(batch.next_obs, own_a, index=index)
+            next_q = next_q.view(self.n, m, -1).transpose(0, 1)  # [M, N, B]
+            entropy = own_entropy
+        y = fm.randomized_ensemble_target(
+            batch.reward, batch.terminated, c.gamma, next_q, entropy
+        )
+        weight = None
+        assert c.backup_temperature is not None
+        if c.backup_temperature > 0:
+            std = fm.ensemble_mean_var(next_q.reshape(-1, batch_size), dim=0)[1].sqrt()
+            weight = fm.sunrise_backup_weight(std, c.backup_temperature)
+        return y, weight
+
+    def update_critic(self, batch: Batch) -> Tensor:
+        """One critic update of all members; returns the target variance ``v`` (a 0-d tensor)."""
+        c = self.config
+        assert c.loss_normalization is not None
+        y, weight = self.targets(batch)
+        q = self.critic(batch.obs, batch.act.unsqueeze(0).expand(self.num_critics, -1, -1))
+        loss = fm.critic_loss(
+            q.view(self.n, self.per, -1), y, batch.mask, c.loss_normalization, weight
+        )
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_opt.step()
+        polyak_update(self.target_critic, self.critic, c.tau)
+        v = fm.target_variance(y)
+        with torch.no_grad():
+            s = self.stats
+            s.critic_loss += loss.detach()
+            s.target_var += v
+            s.q_mean += q.mean()
+            s.q_std += fm.ensemble_mean_var(q, dim=0)[1].sqrt().mean()
+            s.critic_updates += 1
+        return v
+
+    # --- actor and temperature ------------------------------------------------------------
+
+    def update_actor(self, batch: Batch) -> None:
+        """One actor update and one temperature update of all members."""
+        c = self.config
+        assert c.loss_normalization is not None
+        a, _, log_pi, _, _ = self.sample_actions(batch.obs)
+        frozen = [p.detach() for p in self.critic.parameters()]
+        if c.actor_q == "own":
+            own_a = a.unsqueeze(1).expand(-1, self.per, -1, -1).reshape(self.num_critics, -1,
+                                                                        self.act_dim)  # fmt: skip
+            q = self.critic(batch.obs, own_a, params=frozen).view(self.n, self.per, -1).amin(1)
+        else:
+            batch_size = batch.obs.shape[0]
+            all_a = a.reshape(1, self.n * batch_size, self.act_dim).expand(self.num_critics, -1, -1)
+            obs = batch.obs.repeat(self.n, 1).unsqueeze(0)
+            q = self.critic(obs, all_a, params=frozen).view(self.num_critics, self.n, -1).mean(0)
+        alpha = self.log_alpha.detach().exp()
+        loss = fm.actor_loss(log_pi, q, alpha, batch.mask, c.loss_normalization)
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_opt.step()
+        a_loss = fm.temperature_loss(
+            self.log_alpha, log_pi.detach(), self.target_entropy, batch.mask, c.loss_normalization
+        )
+        self.alpha_opt.zero_grad(set_to_none=True)
+        a_loss.backward()
+        self.alpha_opt.step()
+        self.stats.actor_loss += loss.detach()
+        self.stats.alpha_loss += a_loss.detach()
+        self.stats.actor_updates += 1
+
+    # --- one environment step's worth of learning (SPEC §4) --------------------------------
+
+    def update(self, buffer: ReplayBuffer) -> int:
+        """Critic updates (fixed G, or dynamic) then one actor update; returns critic updates."""
+        c = self.config
+        assert c.critic_updates is not None
+        if c.utd == "fixed":
+            for _ in range(c.critic_updates):
+                batch = buffer.sample(c.batch_size)
+                self.update_critic(batch)
+            done = c.critic_updates
+        else:
+            done = 0
+            while True:
+                batch = buffer.sample(c.batch_size)
+                v = self.update_critic(batch)
+                done += 1
+                if done >= c.max_critic_updates:
+                    break
+                coin = torch.rand((), generator=self.generator, device=self.device)
+                # The one host sync per critic update: §4's loop length depends on it.
+                if bool(coin < fm.stop_probability(v, c.utd_variance_scale)):
+                    break
+        self.update_actor(batch)
+        self.stats.env_steps += 1
+        return done
+
+    # --- logging --------------------------------------------------------------------------
+
+    def _zero_stats(self) -> UpdateStats:
+        z = lambda: torch.zeros((), device=self.device)  # noqa: E731
+        return UpdateStats(z(), z(), z(), z(), z(), z())
+
+    def drain_stats(self) -> dict[str, float]:
+        """Averages since the last call (one host sync), then reset the sums."""
+        s = self.stats
+        cu, au = max(s.critic_updates, 1), max(s.actor_updates, 1)
+        values = torch.stack(
+            [s.critic_loss / cu, s.actor_loss / au, s.alpha_loss / au, s.target_var / cu,
+             s.q_mean / cu, s.q_std / cu, self.log_alpha.detach().exp().mean()]
+        ).tolist()  # fmt: skip
+        out = dict(
+            zip(
+                ["critic_loss", "actor_loss", "alpha_loss", "target_var", "q_mean", "q_std",
+                 "alpha"],
+                values,
+                strict=True,
+            )
+        )  # fmt: skip
+        out["utd"] = s.critic_updates / s.env_steps if s.env_steps else 0.0
+        out["critic_updates"] = float(s.critic_updates)
+        out["actor_updates"] = float(s.actor_updates)
+        self.stats = self._zero_stats()
+        return out
+
+    # --- persistence ----------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "log_alpha": self.log_alpha.detach().cpu(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"].to(self.device))
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,122 @@
+"""Ensembles of MLPs with a leading member axis: one batched matmul per layer for all members."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+class EnsembleMLP(nn.Module):
+    """``E`` independent ReLU MLPs whose layers are ``[E, in, out]`` tensors.
+
+    ``forward(x)`` takes ``x`` of shape ``[E, B, in]`` (or ``[1, B, in]``, broadcast) and
+    returns ``[E, B, out]``. ``index`` selects a subset of the members (the weights are
+    gathered, so only the chosen members are computed); ``params`` substitutes parameter
+    tensors (e.g. detached ones, so an actor loss does not train the critic).
+    """
+
+    def __init__(
+        self,
+        members: int,
+        in_dim: int,
+        out_dim: int,
+        hidden: Sequence[int],
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.members = members
+        sizes = [in_dim, *hidden, out_dim]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            # nn.Linear's default init, drawn independently for every member.
+            bound = 1.0 / math.sqrt(fan_in)
+            w = (torch.rand(members, fan_in, fan_out, generator=generator) * 2 - 1) * bound
+            b = (torch.rand(members, 1, fan_out, generator=generator) * 2 - 1) * bound
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def forward(
+        self,
+        x: Tensor,
+        index: Tensor | None = None,
+        params: Sequence[Tensor] | None = None,
+    ) -> Tensor:
+        # parameters() yields all weights, then all biases (registration order).
+        tensors = list(self.parameters()) if params is None else list(params)
+        layers = len(self.weights)
+        weights, biases = tensors[:layers], tensors[layers:]
+        members = self.members if index is None else index.shape[0]
+        if x.shape[0] != members:
+            x = x.expand(members, *x.shape[1:])
+        for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
+            if index is not None:
+                w, b = w[index], b[index]
+            x = torch.baddbmm(b, x, w)
+            if layer < layers - 1:
+                x = torch.relu(x)
+        return x
+
+
+
+class EnsembleActor(nn.Module):
+    """``N`` tanh-squashed Gaussian policies; outputs are in ``[-1, 1]^A``."""
+
+    def __init__(
+        self,
+        members: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.act_dim = act_dim
+        self.net = EnsembleMLP(members, obs_dim, 2 * act_dim, hidden, generator)
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """``obs`` ``[B, obs]`` or ``[N, B, obs]`` -> ``(mean, log_std)``, each ``[N, B, A]``."""
+        if obs.dim() == 2:
+            obs = obs.unsqueeze(0)
+        out = self.net(obs)
+        mean, log_std = out.split(self.act_dim, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+
+class EnsembleCritic(nn.Module):
+    """``E`` Q-networks ``Q(s, a)``; ``E = N * critics_per_member``, member-major order."""
+
+    def __init__(
+        self,
+        critics: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.net = EnsembleMLP(critics, obs_dim + act_dim, 1, hidden, generator)
+
+    def forward(
+        self,
+        obs: Tensor,
+        act: Tensor,
+        index: Tensor | None = None,
+        params: Sequence[Tensor] | None = None,
+    ) -> Tensor:
+        """``obs`` ``[B, obs]`` or ``[E, B, obs]``; ``act`` ``[E, B, A]`` -> Q ``[E, B]``."""
+        if obs.dim() == 2:
+            obs = obs.unsqueeze(0)
+        obs = obs.expand(act.shape[0], *obs.shape[1:])
+        return self.net(torch.cat([obs, act], dim=-1), index, params).squeeze(-1)
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """``target <- (1 - tau) target + tau online``, fused over all tensors."""
+    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
