@@ -38,7 +38,9 @@ def test_information_ratio_eq6() -> None:
     delta = torch.tensor([3.0, 2.0, 4.0])
     info = torch.tensor([math.log(2), 0.0, math.log(5)])
     got = fm.information_ratio(delta, info, eta=10.0)
-    assert got.tolist() == pytest.approx([9 - 10 * math.log(2), 4.0, 16 - 10 * math.log(5)], abs=1e-5)
+    assert got.tolist() == pytest.approx(
+        [9 - 10 * math.log(2), 4.0, 16 - 10 * math.log(5)], abs=1e-5
+    )
 
 
 @pytest.mark.parametrize(

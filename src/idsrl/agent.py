@@ -16,7 +16,14 @@ from idsrl.checkpoint import load_latest, read_checkpoint
 from idsrl.config import Config, from_json_dict, resolve
 from idsrl.errors import ConfigError
 from idsrl.learner import EnsembleLearner
-from idsrl.trainer import ActionScaler, Trainer, build_env, env_dims, evaluate_policy, resolve_device
+from idsrl.trainer import (
+    ActionScaler,
+    Trainer,
+    build_env,
+    env_dims,
+    evaluate_policy,
+    resolve_device,
+)
 
 # Fields a resumed run may change; any other difference would make it a different run.
 RESUMABLE_CHANGES = frozenset(

@@ -96,7 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args and args[0] == "train":
             default = _resume_defaults(args[1:])
-            cmd = tyro.cli(TrainCommand, args=args[1:], default=default, prog="idsrl train")
+            if default is None:
+                cmd = tyro.cli(TrainCommand, args=args[1:], prog="idsrl train")
+            else:
+                cmd = tyro.cli(TrainCommand, args=args[1:], default=default, prog="idsrl train")
             if cmd.resume is not None:
                 cmd = dataclasses.replace(
                     cmd, config=dataclasses.replace(cmd.config, out=cmd.resume)

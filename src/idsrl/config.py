@@ -39,6 +39,7 @@ def _json_object(text: str) -> dict[str, Any]:
         raise ValueError("expected a JSON object such as '{\"key\": 1}'")
     return value
 
+
 Algo = Literal["ids", "ids-fixed", "sac", "redq", "sunrise"]
 ALGOS: tuple[str, ...] = ("ids", "ids-fixed", "sac", "redq", "sunrise")
 

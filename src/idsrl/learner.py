@@ -6,6 +6,7 @@ Learning only: targets, losses and optimizer steps (SPEC §3-§5). Choosing acti
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,9 +125,7 @@ class EnsembleLearner:
             next_q = self.target_critic(batch.next_obs, own_a, index=index)
             next_q = next_q.view(self.n, m, -1).transpose(0, 1)  # [M, N, B]
             entropy = own_entropy
-        y = fm.randomized_ensemble_target(
-            batch.reward, batch.terminated, c.gamma, next_q, entropy
-        )
+        y = fm.randomized_ensemble_target(batch.reward, batch.terminated, c.gamma, next_q, entropy)
         weight = None
         assert c.backup_temperature is not None
         if c.backup_temperature > 0:
@@ -222,25 +221,25 @@ class EnsembleLearner:
         z = lambda: torch.zeros((), device=self.device)  # noqa: E731
         return UpdateStats(z(), z(), z(), z(), z(), z())
 
-    def drain_stats(self) -> dict[str, float]:
-        """Averages since the last call (one host sync), then reset the sums."""
+    def peek_stats(self) -> dict[str, float]:
+        """Averages of the running sums (one host sync), leaving the sums as they are."""
         s = self.stats
         cu, au = max(s.critic_updates, 1), max(s.actor_updates, 1)
         values = torch.stack(
             [s.critic_loss / cu, s.actor_loss / au, s.alpha_loss / au, s.target_var / cu,
              s.q_mean / cu, s.q_std / cu, self.log_alpha.detach().exp().mean()]
         ).tolist()  # fmt: skip
-        out = dict(
-            zip(
-                ["critic_loss", "actor_loss", "alpha_loss", "target_var", "q_mean", "q_std",
-                 "alpha"],
-                values,
-                strict=True,
-            )
-        )  # fmt: skip
+        names = ["critic_loss", "actor_loss", "alpha_loss", "target_var", "q_mean", "q_std",
+                 "alpha"]  # fmt: skip
+        out = dict(zip(names, values, strict=True))
         out["utd"] = s.critic_updates / s.env_steps if s.env_steps else 0.0
         out["critic_updates"] = float(s.critic_updates)
         out["actor_updates"] = float(s.actor_updates)
+        return out
+
+    def drain_stats(self) -> dict[str, float]:
+        """:meth:`peek_stats`, then reset the sums."""
+        out = self.peek_stats()
         self.stats = self._zero_stats()
         return out
 
@@ -256,6 +255,7 @@ class EnsembleLearner:
             "critic_opt": self.critic_opt.state_dict(),
             "alpha_opt": self.alpha_opt.state_dict(),
             "generator": self.generator.get_state(),
+            "stats": dataclasses.asdict(self.stats),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -268,3 +268,8 @@ class EnsembleLearner:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.generator.set_state(state["generator"])
+        stats = dict(state["stats"])
+        for name, value in stats.items():
+            if isinstance(value, torch.Tensor):
+                stats[name] = value.to(self.device)
+        self.stats = UpdateStats(**stats)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -33,7 +34,7 @@ class EnsembleMLP(nn.Module):
         sizes = [in_dim, *hidden, out_dim]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        for fan_in, fan_out in itertools.pairwise(sizes):
             # nn.Linear's default init, drawn independently for every member.
             bound = 1.0 / math.sqrt(fan_in)
             w = (torch.rand(members, fan_in, fan_out, generator=generator) * 2 - 1) * bound
@@ -61,7 +62,6 @@ class EnsembleMLP(nn.Module):
             if layer < layers - 1:
                 x = torch.relu(x)
         return x
-
 
 
 class EnsembleActor(nn.Module):

@@ -160,7 +160,7 @@ class Trainer:
 
     def _start_episode(self, reset_seed: int | None) -> _EpisodeState:
         state = _EpisodeState(
-            reset_seed, copy.deepcopy(self.env.unwrapped.np_random.bit_generator.state)
+            reset_seed, copy.deepcopy(dict(self.env.unwrapped.np_random.bit_generator.state))
         )
         self.obs, _ = self.env.reset(seed=reset_seed)
         return state
@@ -227,7 +227,7 @@ class Trainer:
                     now = time.perf_counter()
                     self._elapsed += now - tick
                     self._since_row_time += now - tick
-                    row = self._evaluate_row()
+                    row = self._evaluate_row(consume=self.step % c.eval_every == 0)
                     self.metrics.append(row)
                     self._write_metrics(writer, row)
                     bar.set_postfix(eval=f"{row['eval_return_mean']:.1f}", utd=f"{row['utd']:.2f}")
@@ -245,26 +245,35 @@ class Trainer:
     # --- statistics ------------------------------------------------------------------------
 
     def _drain(self) -> None:
+        """Move the learner's device sums into the host sums, checking them for NaN/inf."""
+        self._host_stats, self._stat_weight = self._with_learner_stats(consume=True)
+
+    def _with_learner_stats(self, consume: bool) -> tuple[dict[str, float], float]:
+        host, weight = dict(self._host_stats), self._stat_weight
         updates = self.learner.stats.env_steps
         if updates == 0:
-            return
-        stats = self.learner.drain_stats()
+            return host, weight
+        stats = self.learner.drain_stats() if consume else self.learner.peek_stats()
         for name, value in stats.items():
             if not math.isfinite(value):
                 raise NonFiniteError(
                     f"non-finite {name} ({value}) in the {updates} updates before step "
                     f"{self.step}; the last checkpoint is left as it was"
                 )
-        weight = float(updates)
         for name, value in stats.items():
             if name in ("critic_updates", "actor_updates"):
-                self._host_stats[name] = self._host_stats.get(name, 0.0) + value
+                host[name] = host.get(name, 0.0) + value
             elif name != "utd":
-                self._host_stats[name] = self._host_stats.get(name, 0.0) + weight * value
-        self._stat_weight += weight
+                host[name] = host.get(name, 0.0) + updates * value
+        return host, weight + updates
 
-    def _evaluate_row(self) -> dict[str, float]:
-        self._drain()
+    def _evaluate_row(self, consume: bool = True) -> dict[str, float]:
+        """Evaluate and build a metrics row. ``consume=False`` (an end-of-run row off the
+        ``eval_every`` grid) leaves the running statistics as they are, so that a resumed run
+        logs exactly what an uninterrupted one would."""
+        host, w = self._with_learner_stats(consume)
+        if consume:
+            self._host_stats, self._stat_weight = host, w
         c = self.config
         scaler, learner, device = self.scaler, self.learner, self.device
 
@@ -280,16 +289,16 @@ class Trainer:
         row["wall_time"] = self._elapsed
         steps = self.step - (int(self.metrics[-1]["step"]) if self.metrics else 0)
         row["env_steps_per_s"] = steps / self._since_row_time if self._since_row_time else 0.0
-        w = self._stat_weight
         for name in ("target_var", "critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean",
                      "q_std"):  # fmt: skip
-            row[name] = self._host_stats.get(name, float("nan") * 0) / w if w else float("nan")
-        cu = self._host_stats.get("critic_updates", 0.0)
+            row[name] = host.get(name, 0.0) / w if w else float("nan")
+        cu = host.get("critic_updates", 0.0)
         row["critic_updates"] = cu
-        row["actor_updates"] = self._host_stats.get("actor_updates", 0.0)
+        row["actor_updates"] = host.get("actor_updates", 0.0)
         # Critic updates per env step that updated (warm-up steps excluded).
         row["utd"] = cu / row["actor_updates"] if row["actor_updates"] else 0.0
-        self._host_stats, self._stat_weight, self._since_row_time = {}, 0.0, 0.0
+        if consume:
+            self._host_stats, self._stat_weight, self._since_row_time = {}, 0.0, 0.0
         return row
 
     # --- files -----------------------------------------------------------------------------
@@ -342,6 +351,8 @@ class Trainer:
             "train_returns": self.train_returns,
             "metrics": self.metrics,
             "elapsed": self._elapsed,
+            "host_stats": self._host_stats,
+            "stat_weight": self._stat_weight,
         }
 
     def save_checkpoint(self) -> Path | None:
@@ -359,8 +370,12 @@ class Trainer:
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
         self.train_returns = list(state["train_returns"])
-        self.metrics = [m for m in state["metrics"] if m["step"] <= self.step]
+        # An end-of-run row off the eval grid is superseded by the continued run's rows.
+        every = self.config.eval_every
+        self.metrics = [m for m in state["metrics"] if int(m["step"]) % every == 0]
         self._elapsed = float(state["elapsed"])
+        self._host_stats = dict(state["host_stats"])
+        self._stat_weight = float(state["stat_weight"])
         self._replay_episode(state["episode"], state["obs"])
 
 

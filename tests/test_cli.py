@@ -1,0 +1,88 @@
+"""The command line: train, evaluate, resume, and clean errors for bad input."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from idsrl.cli import main
+
+TINY = [
+    "--env", "Pendulum-v1", "--steps", "120", "--learning-starts", "60", "--eval-every", "60",
+    "--eval-episodes", "1", "--hidden-sizes", "8", "--batch-size", "8", "--buffer-size", "500",
+    "--num-members", "2", "--no-progress", "--no-tensorboard",
+]  # fmt: skip
+
+
+def test_train_then_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert main(["train", "--algo", "ids", *TINY, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "final evaluation at step 120" in printed
+    with open(out / "metrics.csv") as handle:
+        assert [int(r["step"]) for r in csv.DictReader(handle)] == [60, 120]
+    assert main(["evaluate", str(out), "--episodes", "1"]) == 0
+    assert "ids on Pendulum-v1: return" in capsys.readouterr().out
+
+
+def test_resume_from_the_cli_extends_the_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["train", "--algo", "sac", *TINY, "--out", str(out)]) == 0
+    assert main(["train", "--resume", str(out), "--steps", "180"]) == 0
+    with open(out / "metrics.csv") as handle:
+        assert [int(r["step"]) for r in csv.DictReader(handle)] == [60, 120, 180]
+
+
+def test_existing_run_is_refused_without_resume_or_overwrite(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert main(["train", *TINY, "--out", str(out)]) == 0
+    before = (out / "metrics.csv").read_bytes()
+    assert main(["train", *TINY, "--out", str(out)]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (out / "metrics.csv").read_bytes() == before  # nothing written was lost
+    assert main(["train", *TINY, "--out", str(out), "--overwrite", "--seed", "5"]) == 0
+
+
+def test_resume_refuses_a_changed_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    out = tmp_path / "run"
+    assert main(["train", *TINY, "--out", str(out)]) == 0
+    assert main(["train", "--resume", str(out), "--steps", "180", "--gamma", "0.5"]) == 2
+    assert "gamma" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--env", "Hoper-v5"], "Hopper-v5"),
+        (["--env", "CartPole-v1"], "Box"),
+        (["--num-members", "0"], "num_members"),
+        (["--target-subset", "5", "--num-members", "2"], "target_subset"),
+        (["--ids-eta", "-1"], "ids_eta"),
+        (["--ids-lambda", "-0.5"], "ids_lambda"),
+        (["--candidates-per-actor", "0"], "candidates_per_actor"),
+        (["--learning-starts", "500"], "learning_starts"),
+        (["--sparsity", "1.5"], "sparsity"),
+        (["--device", "cuda:7"], "device"),
+        (["--resume", "/nonexistent/run"], "no checkpoint"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(
+    flags: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    code = main(["train", *TINY, "--out", str(out), *flags])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and "Traceback" not in err
+    assert not (out / "metrics.csv").exists()
+
+
+def test_calibrate_help_lists_its_flags(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--help"])
+    assert exc.value.code == 0
+    assert "--sparsity" in capsys.readouterr().out
