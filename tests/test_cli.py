@@ -86,3 +86,22 @@ def test_calibrate_help_lists_its_flags(capsys: pytest.CaptureFixture[str]) -> N
         main(["calibrate", "--help"])
     assert exc.value.code == 0
     assert "--sparsity" in capsys.readouterr().out
+
+
+def test_plot_aggregates_seeds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    runs = []
+    for seed in (0, 1):
+        out = tmp_path / f"s{seed}"
+        assert main(["train", "--algo", "sac", *TINY, "--seed", str(seed), "--out", str(out)]) == 0
+        runs.append(str(out))
+    from idsrl.plot import aggregate, read_run
+
+    loaded = [read_run(Path(r), "eval_return_mean") for r in runs]
+    (curve,) = aggregate([(label, steps, values) for label, _, steps, values in loaded])
+    values = [v for _, _, _, v in loaded]
+    assert curve.runs == 2 and curve.steps.tolist() == [60.0, 120.0]
+    assert curve.mean[-1] == pytest.approx((values[0][-1] + values[1][-1]) / 2)
+    assert curve.std[-1] == pytest.approx(abs(values[0][-1] - values[1][-1]) / 2)
+    png = tmp_path / "curves.png"
+    assert main(["plot", "--runs", *runs, "--out", str(png)]) == 0
+    assert png.stat().st_size > 1000

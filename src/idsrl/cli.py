@@ -106,9 +106,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             return _train(cmd)
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
+        from idsrl.plot import PlotArgs, plot_curves
 
         chosen = tyro.extras.subcommand_cli_from_dict(
-            {"train": TrainCommand, "evaluate": EvaluateCommand, "calibrate": CalibrateArgs},
+            {
+                "train": TrainCommand,
+                "evaluate": EvaluateCommand,
+                "calibrate": CalibrateArgs,
+                "plot": PlotArgs,
+            },
             args=args,
             prog="idsrl",
             description="Information-directed exploration for continuous-control RL.",
@@ -117,6 +123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _evaluate(chosen)
         if isinstance(chosen, CalibrateArgs):
             run_calibrate(chosen)
+            return 0
+        if isinstance(chosen, PlotArgs):
+            plot_curves(chosen)
             return 0
         raise AssertionError(f"unhandled command {chosen!r}")
     except IdsrlError as exc:
