@@ -107,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _train(cmd)
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
         from idsrl.plot import PlotArgs, plot_curves
+        from idsrl.sweep import SweepArgs, run_sweep
 
         chosen = tyro.extras.subcommand_cli_from_dict(
             {
@@ -114,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "evaluate": EvaluateCommand,
                 "calibrate": CalibrateArgs,
                 "plot": PlotArgs,
+                "sweep": SweepArgs,
             },
             args=args,
             prog="idsrl",
@@ -126,6 +128,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if isinstance(chosen, PlotArgs):
             plot_curves(chosen)
+            return 0
+        if isinstance(chosen, SweepArgs):
+            run_sweep(chosen)
             return 0
         raise AssertionError(f"unhandled command {chosen!r}")
     except IdsrlError as exc:

@@ -1,0 +1,191 @@
+"""Sweeps: a grid of runs (algorithms x envs x dense/sparse x seeds) on a local process pool
+by default, or on a Ray cluster; finished runs are skipped and interrupted ones resumed.
+
+``--preset figure1`` is the paper's Figure 1: ids, ids-fixed, sac and sunrise on Hopper,
+Walker2d and Ant, dense and sparse (0.9), four seeds, evaluated every 10K steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from idsrl.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
+from idsrl.errors import ConfigError
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "figure1": dict(
+        algos=["ids", "ids-fixed", "sac", "sunrise"],
+        envs=["Hopper-v5", "Walker2d-v5", "Ant-v5"],
+        sparsities=[0.0, 0.9],
+        seeds=[0, 1, 2, 3],
+        steps=300_000,
+    ),
+}
+
+
+@dataclass
+class SweepArgs:
+    """Run a grid of training runs and plot their learning curves."""
+
+    out: Path = Path("runs/sweep")
+    """Root directory; each run goes to OUT/<env>[-sparse<s>]/<algo>/seed<k>."""
+    preset: Literal["figure1"] | None = None
+    """A named grid (its values replace algos, envs, sparsities, seeds and steps)."""
+    algos: list[str] = field(default_factory=lambda: ["ids", "sac"])
+    """Algorithms of the grid."""
+    envs: list[str] = field(default_factory=lambda: ["Hopper-v5"])
+    """Environment ids of the grid."""
+    sparsities: list[float] = field(default_factory=lambda: [0.0])
+    """Sparsities of the grid; 0 is the dense task, anything else the shipped sparse task."""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3])
+    """Seeds of the grid."""
+    steps: int = 100_000
+    """Environment steps of every run."""
+    overrides: JsonDict = field(default_factory=dict)
+    """Further Config fields for every run, as JSON (e.g. '{"eval_episodes": 5}')."""
+    backend: Literal["process", "ray"] = "process"
+    """'process': a local process pool; 'ray': tasks on a Ray cluster (ray.init(address))."""
+    workers: int = 1
+    """Concurrent runs with the process backend."""
+    threads_per_run: int = 0
+    """torch threads of each run (0: cores / workers)."""
+    ray_address: str | None = None
+    """Ray cluster address (None: start or join a local Ray instance)."""
+    ray_cpus_per_run: float = 1.0
+    """CPUs Ray reserves for each run."""
+    ray_gpus_per_run: float = 0.0
+    """GPUs Ray reserves for each run (a fraction shares one GPU)."""
+    dry_run: bool = False
+    """List the runs and their state without training."""
+
+
+def expand(args: SweepArgs) -> list[Config]:
+    """The grid as resolved configs, one per run, each with its own ``out``."""
+    values = dataclasses.asdict(args)
+    if args.preset is not None:
+        values.update(PRESETS[args.preset])
+    base = to_json_dict(Config())
+    base.update(args.overrides)
+    unknown = sorted(set(args.overrides) - set(base))
+    if unknown:
+        raise ConfigError(f"unknown config key(s) in --overrides: {', '.join(unknown)}")
+    configs = []
+    for env in values["envs"]:
+        for sparsity in values["sparsities"]:
+            task = env if not sparsity else f"{env}-sparse{sparsity:g}"
+            for algo in values["algos"]:
+                for seed in values["seeds"]:
+                    run = dict(base, algo=algo, env=env, seed=seed, steps=values["steps"])
+                    run["sparsity"] = sparsity or None
+                    run["out"] = str(Path(args.out) / task / algo / f"seed{seed}")
+                    run["progress"] = False
+                    configs.append(resolve(from_json_dict(run)))
+    return configs
+
+
+def run_state(config: Config) -> str:
+    """'done', 'partial' (has a checkpoint short of the goal) or 'new'."""
+    from idsrl.checkpoint import list_checkpoints
+
+    assert config.out is not None
+    found = list_checkpoints(config.out)
+    if not found:
+        return "new"
+    step = int(found[0].stem.split("-")[1])
+    return "done" if step >= config.steps else "partial"
+
+
+def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
+    """Train (or resume) one run; module-level so a process pool or Ray can call it."""
+    import torch
+
+    from idsrl.agent import train
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    config = from_json_dict(values)
+    state = run_state(config)
+    if state == "done":
+        return {"out": values["out"], "state": "skipped"}
+    result = train(config, resume=state == "partial", overwrite=state == "new")
+    last = result.metrics[-1] if result.metrics else {}
+    return {"out": values["out"], "state": "trained", "final": last.get("eval_return_mean")}
+
+
+def _run_pool(
+    jobs: list[dict[str, Any]], workers: int, threads: int, report: Callable[[Any], None]
+) -> None:
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        pending: set[Future[dict[str, Any]]] = {pool.submit(run_one, j, threads) for j in jobs}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                report(future.result())
+
+
+def _run_ray(jobs: list[dict[str, Any]], args: SweepArgs, report: Callable[[Any], None]) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError("--backend ray needs ray: pip install 'ray>=2.9'") from exc
+    ray.init(address=args.ray_address, ignore_reinit_error=True)
+    remote = ray.remote(num_cpus=args.ray_cpus_per_run, num_gpus=args.ray_gpus_per_run)(run_one)
+    threads = max(1, int(args.ray_cpus_per_run))
+    pending = [remote.remote(j, threads) for j in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for ref in done:
+            report(ray.get(ref))
+
+
+def run_sweep(args: SweepArgs) -> list[Config]:
+    """Run every unfinished run of the grid, then plot one figure per task."""
+    if args.workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {args.workers}")
+    configs = expand(args)
+    states = [run_state(c) for c in configs]
+    for config, state in zip(configs, states, strict=True):
+        print(f"{state:8s} {config.out}")
+    todo = [to_json_dict(c) for c, s in zip(configs, states, strict=True) if s != "done"]
+    print(f"{len(configs)} runs, {len(todo)} to train ({args.backend} backend)")
+    if args.dry_run or not todo:
+        if not args.dry_run:
+            plot_sweep(configs)
+        return configs
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(todo), unit="run", desc="sweep")
+
+    def report(result: dict[str, Any]) -> None:
+        bar.update(1)
+        bar.write(f"{result['state']}: {result['out']} (final return {result.get('final')})")
+
+    threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
+    try:
+        if args.backend == "ray":
+            _run_ray(todo, args, report)
+        else:
+            _run_pool(todo, args.workers, threads, report)
+    finally:
+        bar.close()
+    plot_sweep(configs)
+    return configs
+
+
+def plot_sweep(configs: Iterable[Config]) -> None:
+    """One learning-curve figure per task directory (all algorithms, mean ± std over seeds)."""
+    from idsrl.plot import PlotArgs, plot_curves
+
+    by_task: dict[Path, list[Path]] = {}
+    for c in configs:
+        assert c.out is not None
+        if (Path(c.out) / "metrics.csv").is_file():
+            by_task.setdefault(Path(c.out).parent.parent, []).append(Path(c.out))
+    for task, runs in by_task.items():
+        plot_curves(PlotArgs(runs=runs, out=task / "curves.png", title=task.name))
