@@ -8,6 +8,7 @@ Walker2d and Ant, dense and sparse (0.9), four seeds, evaluated every 10K steps.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import os
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -121,7 +122,10 @@ def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
 def _run_pool(
     jobs: list[dict[str, Any]], workers: int, threads: int, report: Callable[[Any], None]
 ) -> None:
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # spawn, not fork: a forked child of a process that already ran torch can deadlock in
+    # its thread pool.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         pending: set[Future[dict[str, Any]]] = {pool.submit(run_one, j, threads) for j in jobs}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
