@@ -1,4 +1,4 @@
-"""``idsrl`` command line: train, evaluate, calibrate. Flags come from the config dataclasses."""
+"""``idsrl`` command line: train, evaluate, calibrate, bench. Flags come from the dataclasses."""
 
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ class TrainCommand:
     config: Annotated[Config, tyro.conf.arg(name="")]
     resume: Path | None = None
     """Continue the run saved in this directory (its saved config is the default of every
-    flag; only --steps, --device, --progress, --tensorboard, --checkpoint-every may change)."""
+    flag; only --steps, --device, --progress, --tensorboard, --checkpoint-every, --compile may
+    change)."""
     overwrite: bool = False
     """Replace the run already in --out instead of refusing."""
 
@@ -105,10 +106,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                     cmd, config=dataclasses.replace(cmd.config, out=cmd.resume)
                 )
             return _train(cmd)
+        from idsrl.bench import BenchArgs, run_bench
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
 
         chosen = tyro.extras.subcommand_cli_from_dict(
-            {"train": TrainCommand, "evaluate": EvaluateCommand, "calibrate": CalibrateArgs},
+            {
+                "train": TrainCommand,
+                "evaluate": EvaluateCommand,
+                "calibrate": CalibrateArgs,
+                "bench": BenchArgs,
+            },
             args=args,
             prog="idsrl",
             description="Information-directed exploration for continuous-control RL.",
@@ -117,6 +124,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _evaluate(chosen)
         if isinstance(chosen, CalibrateArgs):
             run_calibrate(chosen)
+            return 0
+        if isinstance(chosen, BenchArgs):
+            run_bench(chosen)
             return 0
         raise AssertionError(f"unhandled command {chosen!r}")
     except IdsrlError as exc:

@@ -77,6 +77,9 @@ class Config:
     """Show a progress bar."""
     tensorboard: bool = True
     """Write TensorBoard events beside metrics.csv."""
+    compile: bool = False
+    """torch.compile the learner's network passes (same results to float tolerance; a
+    performance switch, see docs/performance.md)."""
 
     # --- ensemble (SPEC §1) -------------------------------------------------------------
     num_members: int | None = None

@@ -1,0 +1,359 @@
+"""``idsrl bench``: env-steps/s, analytic FLOPs per env step and the machine's matmul rate.
+
+For every algorithm the benchmark builds a real :class:`~idsrl.trainer.Trainer`, fills its
+replay buffer with ``fill`` uniform-random steps, runs ``warmup`` untimed training steps and
+then times ``steps`` training steps of the trainer's own loop body (``env_step()`` then
+``learner.update()``: env stepping, acting, replay and every update). The work of one env
+step is counted analytically from the network shapes and the realised update-to-data ratio
+(:func:`env_step_flops`), and compared with the rate of a batched matmul at the ensemble's
+shapes measured in the same process (:func:`measure_matmul_rate`). SPEC §7.
+
+FLOP convention: only the matrix products of the MLPs are counted, 2 FLOPs per
+multiply-add. Bias additions, activations, the policy's log-probabilities, losses, Adam and
+the Polyak average are elementwise work and are not counted (they are a few percent of the
+matmul FLOPs at width 256), so the achieved rate is a lower bound of the arithmetic done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import statistics
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from idsrl.config import Algo, Config, resolve
+from idsrl.io import atomic_write_bytes
+
+# --- FLOP counting --------------------------------------------------------------------------
+
+
+def mlp_forward_flops(sizes: Sequence[int], rows: int) -> int:
+    """Matmul FLOPs of one MLP forward pass over ``rows`` inputs.
+
+    ``sizes`` is ``[in, *hidden, out]``; every layer costs ``2 * rows * fan_in * fan_out``.
+    For an ensemble, ``rows`` is the number of (member, sample) pairs computed.
+    """
+    return sum(2 * rows * a * b for a, b in itertools.pairwise(sizes))
+
+
+def mlp_backward_flops(
+    sizes: Sequence[int], rows: int, *, weight_grads: bool, input_grad: bool
+) -> int:
+    """Matmul FLOPs of one MLP backward pass over ``rows`` inputs.
+
+    Each layer's gradient with respect to its input (``grad @ W^T``) costs as much as its
+    forward matmul, and so does its weight gradient (``x^T @ grad``). Autograd computes the
+    first layer's input gradient only when the input needs one (``input_grad``: the actor loss
+    differentiates the critic with respect to the action), and weight gradients only for
+    trained parameters (``weight_grads``; the actor loss uses detached critic weights).
+    """
+    total = 0
+    for layer, (a, b) in enumerate(itertools.pairwise(sizes)):
+        matmul = 2 * rows * a * b
+        if weight_grads:
+            total += matmul
+        if layer > 0 or input_grad:
+            total += matmul
+    return total
+
+
+@dataclass(frozen=True)
+class Shapes:
+    """What the FLOP count of one algorithm depends on (a resolved config plus env sizes)."""
+
+    obs_dim: int
+    act_dim: int
+    hidden: tuple[int, ...]
+    batch: int
+    members: int
+    """N, the actors."""
+    critics_per_member: int
+    target_subset: int
+    """|M|: target critics evaluated per member's next action."""
+    actor_q: str
+    """'own' (each member's own critics at its action) or 'mean' (all critics at all)."""
+    explore: str
+    """'ids', 'ucb' or 'sample'."""
+    candidates_per_actor: int = 1
+
+    @classmethod
+    def of(cls, config: Config, obs_dim: int, act_dim: int) -> Shapes:
+        c = resolve(config)
+        assert c.num_members is not None and c.critics_per_member is not None
+        assert c.target_subset is not None and c.actor_q is not None and c.explore is not None
+        return cls(obs_dim, act_dim, tuple(c.hidden_sizes), c.batch_size, c.num_members,
+                   c.critics_per_member, c.target_subset, c.actor_q, c.explore,
+                   c.candidates_per_actor)  # fmt: skip
+
+    @property
+    def critics(self) -> int:
+        return self.members * self.critics_per_member
+
+    @property
+    def actor_sizes(self) -> list[int]:
+        return [self.obs_dim, *self.hidden, 2 * self.act_dim]
+
+    @property
+    def critic_sizes(self) -> list[int]:
+        return [self.obs_dim + self.act_dim, *self.hidden, 1]
+
+
+def critic_update_flops(s: Shapes) -> int:
+    """One critic update of all members (``EnsembleLearner.update_critic``).
+
+    Actor forward at ``s'`` (N x B rows); target critics forward over the |M| subset critics
+    at each of the N members' next actions (|M| x N x B rows, for both target pools); online
+    critics forward and backward with weight gradients (E x B rows, E = N * critics per
+    member).
+    """
+    rows = s.critics * s.batch
+    return (
+        mlp_forward_flops(s.actor_sizes, s.members * s.batch)
+        + mlp_forward_flops(s.critic_sizes, s.target_subset * s.members * s.batch)
+        + mlp_forward_flops(s.critic_sizes, rows)
+        + mlp_backward_flops(s.critic_sizes, rows, weight_grads=True, input_grad=False)
+    )
+
+
+def actor_update_flops(s: Shapes) -> int:
+    """One actor (and temperature) update of all members (``EnsembleLearner.update_actor``).
+
+    Actor forward and backward (N x B rows); critic forward and the backward to the action
+    input through frozen weights: ``actor_q='own'`` evaluates each member's own critics at its
+    actions (E x B rows), ``'mean'`` every critic at every member's actions (E x N x B rows).
+    """
+    rows = s.critics * s.batch * (s.members if s.actor_q == "mean" else 1)
+    actor_rows = s.members * s.batch
+    return (
+        mlp_forward_flops(s.actor_sizes, actor_rows)
+        + mlp_backward_flops(s.actor_sizes, actor_rows, weight_grads=True, input_grad=False)
+        + mlp_forward_flops(s.critic_sizes, rows)
+        + mlp_backward_flops(s.critic_sizes, rows, weight_grads=False, input_grad=True)
+    )
+
+
+def acting_flops(s: Shapes) -> int:
+    """One behaviour action (``acting.explore_action``) for one observation.
+
+    Every rule runs all N actors once; ``ids`` then evaluates all E critics at the K = k*N
+    candidates, ``ucb`` at the N candidates, ``sample`` evaluates no critic.
+    """
+    actors = mlp_forward_flops(s.actor_sizes, s.members)
+    if s.explore == "sample":
+        return actors
+    k = s.members * (s.candidates_per_actor if s.explore == "ids" else 1)
+    return actors + mlp_forward_flops(s.critic_sizes, s.critics * k)
+
+
+def env_step_flops(s: Shapes, utd: float) -> float:
+    """FLOPs of one training env step: ``utd`` critic updates, one actor update, one action."""
+    return utd * critic_update_flops(s) + actor_update_flops(s) + acting_flops(s)
+
+
+# --- the machine's matmul rate --------------------------------------------------------------
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def measure_matmul_rate(
+    members: int, rows: int, width: int, device: torch.device, repeats: int = 15
+) -> float:
+    """FLOP/s of ``torch.bmm`` ``[E, B, h] @ [E, h, h]``: the ensemble's hidden-layer matmul.
+
+    The median over ``repeats`` timed calls (after two untimed ones), so that a noisy, shared
+    machine gives a typical rather than a best or worst rate.
+    """
+    g = torch.Generator(device=device).manual_seed(0)
+    x = torch.randn(members, rows, width, generator=g, device=device)
+    w = torch.randn(members, width, width, generator=g, device=device)
+    times = []
+    for i in range(repeats + 2):
+        _sync(device)
+        tick = time.perf_counter()
+        torch.bmm(x, w)
+        _sync(device)
+        if i >= 2:
+            times.append(time.perf_counter() - tick)
+    return 2.0 * members * rows * width * width / statistics.median(times)
+
+
+# --- the benchmark --------------------------------------------------------------------------
+
+
+@dataclass
+class BenchArgs:
+    """Benchmark the training loop of every algorithm (SPEC §7)."""
+
+    algos: tuple[Algo, ...] = ("ids", "ids-fixed", "sac", "redq", "sunrise")
+    """Algorithms to benchmark, in order (ids ids-fixed sac redq sunrise)."""
+    env: str = "Hopper-v5"
+    """Gymnasium environment id."""
+    fill: int = 1_000
+    """Uniform-random steps that fill the replay buffer before any update (learning_starts)."""
+    warmup: int = 5
+    """Untimed training steps after the fill (first-call costs, torch.compile)."""
+    steps: int = 50
+    """Timed training steps (env step, acting and updates) per algorithm."""
+    seed: int = 0
+    """Seed of the trainers."""
+    device: str = "auto"
+    """'auto', 'cpu' or 'cuda'."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths (SAC's 2x256)."""
+    batch_size: int = 256
+    """Minibatch size (SAC's 256)."""
+    threads: int = 0
+    """torch intra-op threads for the whole benchmark (0: leave torch's default)."""
+    compile: bool = False
+    """Benchmark with the learner's torch.compile path (Config.compile)."""
+    sb3: bool = True
+    """Also time Stable-Baselines3 SAC on the same task and settings when it is installed."""
+    json: Path | None = None
+    """Write the results as JSON to this file."""
+
+
+def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
+    """The training config the benchmark runs for ``algo`` (``changes``: further fields)."""
+    total = args.fill + args.warmup + args.steps
+    config = Config(
+        algo=algo, env=args.env, seed=args.seed, device=args.device,
+        hidden_sizes=args.hidden_sizes, batch_size=args.batch_size, learning_starts=args.fill,
+        steps=total + 1, buffer_size=max(total, args.batch_size), progress=False,
+        tensorboard=False, compile=args.compile, **changes,
+    )  # fmt: skip
+    return resolve(config)
+
+
+def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
+    """Time ``args.steps`` training steps of ``algo``; returns one result row."""
+    from idsrl.trainer import Trainer, env_dims
+
+    trainer = Trainer(bench_config(args, algo, **changes))
+    config, learner = trainer.config, trainer.learner
+    while trainer.step < config.learning_starts:
+        trainer.env_step()
+    for _ in range(args.warmup):
+        trainer.env_step()
+        learner.update(trainer.buffer)
+    device = trainer.device
+    _sync(device)
+    critic_updates = 0
+    env_time = update_time = 0.0
+    start = time.perf_counter()
+    for _ in range(args.steps):
+        tick = time.perf_counter()
+        trainer.env_step()
+        tock = time.perf_counter()
+        critic_updates += learner.update(trainer.buffer)
+        env_time += tock - tick
+        update_time += time.perf_counter() - tock
+    _sync(device)
+    elapsed = time.perf_counter() - start
+    obs_dim, act_dim = env_dims(trainer.env)
+    shapes = Shapes.of(config, obs_dim, act_dim)
+    utd = critic_updates / args.steps
+    flops = env_step_flops(shapes, utd)
+    rate = measure_matmul_rate(shapes.critics, args.batch_size, max(args.hidden_sizes), device)
+    steps_per_s = args.steps / elapsed
+    achieved = flops * steps_per_s
+    return {
+        "algo": algo,
+        "steps_per_s": steps_per_s,
+        "utd": utd,
+        "flops_per_step": flops,
+        "critic_update_flops": critic_update_flops(shapes),
+        "actor_update_flops": actor_update_flops(shapes),
+        "acting_flops": acting_flops(shapes),
+        "achieved_gflops": achieved / 1e9,
+        "matmul_gflops": rate / 1e9,
+        "fraction_of_matmul": achieved / rate,
+        "env_and_acting_s_per_step": env_time / args.steps,
+        "update_s_per_step": update_time / args.steps,
+    }
+
+
+def bench_sb3(args: BenchArgs) -> dict[str, Any] | None:
+    """Stable-Baselines3 SAC on the same task and settings, or None when not installed.
+
+    Same widths, batch, buffer, learning rate, gamma, tau, one gradient step per env step;
+    the fill runs SB3's own uniform-random warm-up. Timed like :func:`bench_algo`: the
+    ``steps`` training steps after ``fill + warmup``.
+    """
+    try:
+        from stable_baselines3 import SAC
+    except ImportError:
+        return None
+    from idsrl.trainer import build_env, resolve_device
+
+    config = bench_config(args, "sac")
+    device = resolve_device(args.device)
+    model = SAC(
+        "MlpPolicy", build_env(config), learning_rate=config.actor_lr,
+        buffer_size=config.buffer_size, learning_starts=args.fill, batch_size=args.batch_size,
+        tau=config.tau, gamma=config.gamma, train_freq=1, gradient_steps=1,
+        policy_kwargs={"net_arch": list(args.hidden_sizes)}, seed=args.seed, device=device,
+        verbose=0,
+    )  # fmt: skip
+    model.learn(total_timesteps=args.fill + args.warmup)
+    _sync(device)
+    start = time.perf_counter()
+    model.learn(total_timesteps=args.steps, reset_num_timesteps=False)
+    _sync(device)
+    return {"algo": "sb3-sac", "steps_per_s": args.steps / (time.perf_counter() - start)}
+
+
+def format_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The printed table: one line per algorithm."""
+    head = (
+        f"{'algo':<10} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} {'GFLOP/s':>8} "
+        f"{'matmul GFLOP/s':>14} {'fraction':>8} {'env+act ms':>10} {'update ms':>9}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        if "flops_per_step" not in r:
+            lines.append(f"{r['algo']:<10} {r['steps_per_s']:>8.2f}")
+            continue
+        lines.append(
+            f"{r['algo']:<10} {r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
+            f"{r['flops_per_step'] / 1e9:>10.3f} {r['achieved_gflops']:>8.1f} "
+            f"{r['matmul_gflops']:>14.1f} {r['fraction_of_matmul']:>8.1%} "
+            f"{r['env_and_acting_s_per_step'] * 1e3:>10.2f} {r['update_s_per_step'] * 1e3:>9.1f}"
+        )
+    return "\n".join(lines)
+
+
+def run_bench(args: BenchArgs) -> dict[str, Any]:
+    """Benchmark every algorithm of ``args``; prints the table, writes JSON, returns it."""
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    rows = [bench_algo(args, algo) for algo in args.algos]
+    peer = bench_sb3(args) if args.sb3 else None
+    if peer is not None:
+        sac = next((r for r in rows if r["algo"] == "sac"), None)
+        if sac is not None:
+            peer["idsrl_sac_ratio"] = sac["steps_per_s"] / peer["steps_per_s"]
+    settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
+    settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes))
+    result = {
+        "settings": settings,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "results": {r["algo"]: r for r in rows},
+        "sb3_sac": peer,
+    }
+    print(format_table(rows + ([peer] if peer is not None else [])))
+    if peer is not None and "idsrl_sac_ratio" in peer:
+        print(f"idsrl sac / Stable-Baselines3 SAC steps/s: {peer['idsrl_sac_ratio']:.2f}")
+    if args.json is not None:
+        atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
+    return result

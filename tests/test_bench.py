@@ -1,0 +1,103 @@
+"""The benchmark: analytic FLOP counts against a hand count and torch's counter; a smoke run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from idsrl import acting
+from idsrl.bench import (
+    BenchArgs,
+    Shapes,
+    acting_flops,
+    actor_update_flops,
+    critic_update_flops,
+    env_step_flops,
+    mlp_backward_flops,
+    mlp_forward_flops,
+    run_bench,
+)
+from idsrl.buffer import Batch
+from idsrl.config import ALGOS, Config, resolve
+from idsrl.learner import EnsembleLearner
+
+# obs 2, act 2, one hidden layer of 4: actor [2, 4, 4], critic [4, 4, 1].
+TINY = Shapes(obs_dim=2, act_dim=2, hidden=(4,), batch=3, members=2, critics_per_member=1,
+              target_subset=2, actor_q="own", explore="ids")  # fmt: skip
+
+
+def test_mlp_flops_by_hand() -> None:
+    # actor row: 2*(2*4) + 2*(4*4) = 48; critic row: 2*(4*4) + 2*(4*1) = 40
+    assert mlp_forward_flops([2, 4, 4], 1) == 48
+    assert mlp_forward_flops([4, 4, 1], 6) == 240
+    # weight grads of both layers (240) + input grad of the second only (6 * 2*4*1 = 48)
+    assert mlp_backward_flops([4, 4, 1], 6, weight_grads=True, input_grad=False) == 288
+    # input grads of both layers, no weight grads
+    assert mlp_backward_flops([4, 4, 1], 6, weight_grads=False, input_grad=True) == 240
+
+
+def test_update_and_acting_flops_by_hand() -> None:
+    # critic update, B=3, N=2, E=2, |M|=2: actor at s' 6 rows * 48 = 288; target 2*2*3 = 12
+    # rows * 40 = 480; online forward 6 rows * 40 = 240, backward 240 + 48 = 288.
+    assert critic_update_flops(TINY) == 288 + 480 + 240 + 288
+    # actor update: actor forward 288, backward 288 + 6 * 2*4*4 = 480; own critics at the
+    # actions 6 rows: forward 240, input-grad backward 240.
+    assert actor_update_flops(TINY) == 288 + 480 + 240 + 240
+    # mean of all critics at all members' actions: 12 rows.
+    mean = Shapes(**{**TINY.__dict__, "actor_q": "mean"})
+    assert actor_update_flops(mean) == 288 + 480 + 480 + 480
+    # acting: 2 actors * 48 + 2 critics at K = 2 candidates * 40.
+    assert acting_flops(TINY) == 96 + 160
+    assert acting_flops(Shapes(**{**TINY.__dict__, "explore": "sample"})) == 96
+    assert env_step_flops(TINY, 1.5) == pytest.approx(1.5 * 1296 + 1248 + 256)
+
+
+@pytest.mark.parametrize("algo", ["ids", "sac", "redq", "sunrise"])
+def test_flops_match_torch_flop_counter(algo: str) -> None:
+    config = resolve(Config(algo=algo, hidden_sizes=(4,), batch_size=3,  # type: ignore[arg-type]
+                            learning_starts=0, steps=10, buffer_size=10))  # fmt: skip
+    learner = EnsembleLearner(config, 2, 2, torch.device("cpu"))
+    g = torch.Generator().manual_seed(0)
+    batch = Batch(torch.randn(3, 2, generator=g), torch.rand(3, 2, generator=g),
+                  torch.randn(3, generator=g), torch.randn(3, 2, generator=g), torch.zeros(3),
+                  torch.ones(learner.n, 3))  # fmt: skip
+    shapes = Shapes.of(config, 2, 2)
+    cases = [
+        (lambda: learner.update_critic(batch), critic_update_flops(shapes)),
+        (lambda: learner.update_actor(batch), actor_update_flops(shapes)),
+        (lambda: acting.explore_action(learner, batch.obs[0]), acting_flops(shapes)),
+    ]
+    for run, expected in cases:
+        with FlopCounterMode(display=False) as counter:
+            run()
+        assert counter.get_total_flops() == expected
+
+
+def test_bench_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "bench.json"
+    args = BenchArgs(env="Pendulum-v1", fill=40, warmup=1, steps=3, hidden_sizes=(8,),
+                     batch_size=8, device="cpu", sb3=False, json=out)  # fmt: skip
+    run_bench(args)
+    assert "steps/s" in capsys.readouterr().out
+    results = json.loads(out.read_text())["results"]
+    assert sorted(results) == sorted(ALGOS)
+    for row in results.values():
+        for key in ("steps_per_s", "flops_per_step", "achieved_gflops", "matmul_gflops",
+                    "fraction_of_matmul", "utd"):  # fmt: skip
+            assert row[key] > 0, (row["algo"], key)
+
+
+def test_bench_subcommand(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from idsrl.cli import main
+
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--algos", "sac", "--env", "Pendulum-v1", "--fill", "20", "--warmup", "0",
+            "--steps", "2", "--hidden-sizes", "8", "--batch-size", "8", "--device", "cpu",
+            "--no-sb3", "--json", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert "sac" in capsys.readouterr().out
+    assert list(json.loads(out.read_text())["results"]) == ["sac"]
