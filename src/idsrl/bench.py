@@ -229,9 +229,9 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
         algo=algo, env=args.env, seed=args.seed, device=args.device,
         hidden_sizes=args.hidden_sizes, batch_size=args.batch_size, learning_starts=args.fill,
         steps=total + 1, buffer_size=max(total, args.batch_size), progress=False,
-        tensorboard=False, compile=args.compile, **changes,
+        tensorboard=False, compile=args.compile, threads=args.threads,
     )  # fmt: skip
-    return resolve(config)
+    return resolve(dataclasses.replace(config, **changes))
 
 
 def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:

@@ -22,8 +22,8 @@ class TrainCommand:
     config: Annotated[Config, tyro.conf.arg(name="")]
     resume: Path | None = None
     """Continue the run saved in this directory (its saved config is the default of every
-    flag; only --steps, --device, --progress, --tensorboard, --checkpoint-every, --compile may
-    change)."""
+    flag; only --steps, --device, --progress, --tensorboard, --checkpoint-every, --compile,
+    --threads may change)."""
     overwrite: bool = False
     """Replace the run already in --out instead of refusing."""
 

@@ -79,7 +79,10 @@ class Config:
     """Write TensorBoard events beside metrics.csv."""
     compile: bool = False
     """torch.compile the learner's network passes (same results to float tolerance; a
-    performance switch, see docs/performance.md)."""
+    performance switch, slower on CPU so far, see docs/performance.md)."""
+    threads: int = 0
+    """torch intra-op CPU threads (torch.set_num_threads) for the run; 0 leaves torch's
+    default. On a CPU shared with other jobs, 1 is much faster (docs/performance.md)."""
 
     # --- ensemble (SPEC §1) -------------------------------------------------------------
     num_members: int | None = None
@@ -243,6 +246,7 @@ def validate(c: Config) -> None:
          f"{c.hidden_sizes}")  # fmt: skip
     need(c.eval_every >= 1, f"eval_every must be >= 1, got {c.eval_every}")
     need(c.eval_episodes >= 1, f"eval_episodes must be >= 1, got {c.eval_episodes}")
+    need(c.threads >= 0, f"threads must be >= 0, got {c.threads}")
     need(c.checkpoint_every >= 0, f"checkpoint_every must be >= 0, got {c.checkpoint_every}")
     assert c.backup_temperature is not None
     need(c.backup_temperature >= 0, f"backup_temperature must be >= 0, got "

@@ -7,6 +7,7 @@ Learning only: targets, losses and optimizer steps (SPEC §3-§5). Choosing acti
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,10 +19,13 @@ from idsrl.buffer import Batch, ReplayBuffer
 from idsrl.config import Config
 from idsrl.nets import EnsembleActor, EnsembleCritic, polyak_update
 
+_CPU_FUSED_ADAM = tuple(int(v) for v in torch.__version__.split(".")[:2]) >= (2, 4)
+
 
 def _adam(params: list[Tensor], lr: float, device: torch.device) -> torch.optim.Adam:
-    # One optimizer per module kind; the fused kernel on CUDA, the multi-tensor one on CPU.
-    if device.type == "cuda":
+    # One optimizer per module kind, with the fused kernel: on CUDA, and on CPU since torch
+    # 2.4 (4-8% faster per update than the multi-tensor one there, docs/performance.md).
+    if device.type == "cuda" or _CPU_FUSED_ADAM:
         return torch.optim.Adam(params, lr=lr, fused=True)
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
@@ -74,6 +78,15 @@ class EnsembleLearner:
         # Member index of every critic (member-major order).
         self.critic_member = torch.arange(self.n, device=device).repeat_interleave(self.per)
         self.stats = self._zero_stats()
+        # The network passes of the updates, torch.compile'd with ``config.compile`` (acting,
+        # at batch 1, stays eager). The compiled wrappers share the modules' parameters.
+        self._actor_fn: Callable[..., Any] = self.actor
+        self._critic_fn: Callable[..., Any] = self.critic
+        self._target_fn: Callable[..., Any] = self.target_critic
+        if config.compile:
+            self._actor_fn = torch.compile(self.actor, dynamic=False)
+            self._critic_fn = torch.compile(self.critic, dynamic=False)
+            self._target_fn = torch.compile(self.target_critic, dynamic=False)
 
     # --- policy sampling ------------------------------------------------------------------
 
@@ -82,7 +95,7 @@ class EnsembleLearner:
 
         ``a`` and the rest are ``[N, B, A]``; ``log_pi`` is ``[N, B]``.
         """
-        mean, log_std = self.actor(obs)
+        mean, log_std = self._actor_fn(obs)
         noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
         pre_tanh = mean + log_std.exp() * noise
         log_pi = fm.squashed_gaussian_log_prob(pre_tanh, mean, log_std)
@@ -108,7 +121,7 @@ class EnsembleLearner:
             m = subset.shape[0]
             flat_a = next_a.reshape(1, self.n * batch_size, self.act_dim).expand(m, -1, -1)
             flat_obs = batch.next_obs.repeat(self.n, 1).unsqueeze(0)
-            next_q = self.target_critic(flat_obs, flat_a, index=subset).view(m, self.n, -1)
+            next_q = self._target_fn(flat_obs, flat_a, index=subset).view(m, self.n, -1)
             if c.entropy_term == "member":
                 j = self.critic_member[subset]
                 log_pi_j = fm.squashed_gaussian_log_prob(
@@ -122,7 +135,7 @@ class EnsembleLearner:
             m = s.shape[0]
             index = (torch.arange(self.n, device=self.device).unsqueeze(1) * self.per + s).flatten()
             own_a = next_a.unsqueeze(1).expand(-1, m, -1, -1).reshape(self.n * m, -1, self.act_dim)
-            next_q = self.target_critic(batch.next_obs, own_a, index=index)
+            next_q = self._target_fn(batch.next_obs, own_a, index=index)
             next_q = next_q.view(self.n, m, -1).transpose(0, 1)  # [M, N, B]
             entropy = own_entropy
         y = fm.randomized_ensemble_target(batch.reward, batch.terminated, c.gamma, next_q, entropy)
@@ -138,7 +151,7 @@ class EnsembleLearner:
         c = self.config
         assert c.loss_normalization is not None
         y, weight = self.targets(batch)
-        q = self.critic(batch.obs, batch.act.unsqueeze(0).expand(self.num_critics, -1, -1))
+        q = self._critic_fn(batch.obs, batch.act.unsqueeze(0).expand(self.num_critics, -1, -1))
         loss = fm.critic_loss(
             q.view(self.n, self.per, -1), y, batch.mask, c.loss_normalization, weight
         )
@@ -167,12 +180,16 @@ class EnsembleLearner:
         if c.actor_q == "own":
             own_a = a.unsqueeze(1).expand(-1, self.per, -1, -1).reshape(self.num_critics, -1,
                                                                         self.act_dim)  # fmt: skip
-            q = self.critic(batch.obs, own_a, params=frozen).view(self.n, self.per, -1).amin(1)
+            q = self._critic_fn(batch.obs, own_a, params=frozen).view(self.n, self.per, -1).amin(1)
         else:
             batch_size = batch.obs.shape[0]
             all_a = a.reshape(1, self.n * batch_size, self.act_dim).expand(self.num_critics, -1, -1)
             obs = batch.obs.repeat(self.n, 1).unsqueeze(0)
-            q = self.critic(obs, all_a, params=frozen).view(self.num_critics, self.n, -1).mean(0)
+            q = (
+                self._critic_fn(obs, all_a, params=frozen)
+                .view(self.num_critics, self.n, -1)
+                .mean(0)
+            )
         alpha = self.log_alpha.detach().exp()
         loss = fm.actor_loss(log_pi, q, alpha, batch.mask, c.loss_normalization)
         self.actor_opt.zero_grad(set_to_none=True)

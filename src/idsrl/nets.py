@@ -58,9 +58,13 @@ class EnsembleMLP(nn.Module):
         for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
             if index is not None:
                 w, b = w[index], b[index]
-            x = torch.baddbmm(b, x, w)
+            # bmm, then the bias and the ReLU in place on its fresh output: one buffer per
+            # layer instead of baddbmm's copy of the broadcast bias plus a ReLU output
+            # (3-6% faster per update on CPU, docs/performance.md). Autograd-safe: bmm's
+            # backward needs its inputs, not its output, and ReLU's needs only its output.
+            x = torch.bmm(x, w).add_(b)
             if layer < layers - 1:
-                x = torch.relu(x)
+                x = x.relu_()
         return x
 
 

@@ -130,6 +130,8 @@ class Trainer:
         config = resolve(config)
         self.config = config
         self.device = resolve_device(config.device)
+        if config.threads > 0:
+            torch.set_num_threads(config.threads)
         self.run_dir = None if config.out is None else Path(config.out)
         self.env = build_env(config)
         self.eval_env = build_env(config)

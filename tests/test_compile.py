@@ -1,0 +1,35 @@
+"""The torch.compile path (Config.compile) computes what the eager learner computes."""
+
+from __future__ import annotations
+
+import torch
+
+from idsrl.buffer import Batch
+from idsrl.config import Config, resolve
+from idsrl.learner import EnsembleLearner
+
+
+def test_compiled_updates_match_eager() -> None:
+    def learner(compile: bool) -> EnsembleLearner:
+        config = Config(algo="ids", num_members=2, hidden_sizes=(16,), batch_size=8,
+                        learning_starts=0, steps=10, buffer_size=16, compile=compile)  # fmt: skip
+        config = resolve(config)
+        return EnsembleLearner(config, 3, 2, torch.device("cpu"))
+
+    eager, compiled = learner(False), learner(True)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        batch = Batch(torch.randn(8, 3, generator=g), torch.rand(8, 2, generator=g) * 2 - 1,
+                      torch.randn(8, generator=g), torch.randn(8, 3, generator=g),
+                      torch.zeros(8), torch.ones(2, 8))  # fmt: skip
+        for lrn in (eager, compiled):
+            lrn.update_critic(batch)
+            lrn.update_actor(batch)
+    for module in ("actor", "critic", "target_critic"):
+        for a, b in zip(getattr(eager, module).parameters(),
+                        getattr(compiled, module).parameters(), strict=True):  # fmt: skip
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(eager.log_alpha, compiled.log_alpha, rtol=1e-4, atol=1e-5)
+    e, c = eager.peek_stats(), compiled.peek_stats()
+    for name in ("critic_loss", "actor_loss", "target_var", "q_mean"):
+        assert abs(e[name] - c[name]) <= 1e-4 * (1 + abs(e[name])), name
