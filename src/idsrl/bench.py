@@ -6,7 +6,8 @@ then times ``steps`` training steps of the trainer's own loop body (``env_step()
 ``learner.update()``: env stepping, acting, replay and every update). The work of one env
 step is counted analytically from the network shapes and the realised update-to-data ratio
 (:func:`env_step_flops`), and compared with the rate of a batched matmul at the ensemble's
-shapes measured in the same process (:func:`measure_matmul_rate`). SPEC §7.
+shapes measured in the same process, one untimed bmm after every timed step
+(:class:`MatmulProbe`), so that both see the same load on a shared machine. SPEC §7.
 
 FLOP convention: only the matrix products of the MLPs are counted, 2 FLOPs per
 multiply-add. Bias additions, activations, the policy's log-probabilities, losses, Adam and
@@ -165,26 +166,44 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+class MatmulProbe:
+    """Times ``torch.bmm`` ``[E, B, h] @ [E, h, h]``, the ensemble's hidden-layer matmul.
+
+    :meth:`sample` times one call; :attr:`rate` is the median FLOP/s of the samples so far.
+    The benchmark samples once after every timed training step, so that on a shared, noisy
+    machine the rate and the training loop see the same load.
+    """
+
+    def __init__(self, members: int, rows: int, width: int, device: torch.device) -> None:
+        g = torch.Generator(device=device).manual_seed(0)
+        self.x = torch.randn(members, rows, width, generator=g, device=device)
+        self.w = torch.randn(members, width, width, generator=g, device=device)
+        self.flops = 2.0 * members * rows * width * width
+        self.device = device
+        self.times: list[float] = []
+        for _ in range(2):  # first-call costs
+            torch.bmm(self.x, self.w)
+
+    def sample(self) -> None:
+        _sync(self.device)
+        tick = time.perf_counter()
+        torch.bmm(self.x, self.w)
+        _sync(self.device)
+        self.times.append(time.perf_counter() - tick)
+
+    @property
+    def rate(self) -> float:
+        return self.flops / statistics.median(self.times)
+
+
 def measure_matmul_rate(
     members: int, rows: int, width: int, device: torch.device, repeats: int = 15
 ) -> float:
-    """FLOP/s of ``torch.bmm`` ``[E, B, h] @ [E, h, h]``: the ensemble's hidden-layer matmul.
-
-    The median over ``repeats`` timed calls (after two untimed ones), so that a noisy, shared
-    machine gives a typical rather than a best or worst rate.
-    """
-    g = torch.Generator(device=device).manual_seed(0)
-    x = torch.randn(members, rows, width, generator=g, device=device)
-    w = torch.randn(members, width, width, generator=g, device=device)
-    times = []
-    for i in range(repeats + 2):
-        _sync(device)
-        tick = time.perf_counter()
-        torch.bmm(x, w)
-        _sync(device)
-        if i >= 2:
-            times.append(time.perf_counter() - tick)
-    return 2.0 * members * rows * width * width / statistics.median(times)
+    """FLOP/s of the ensemble's hidden-layer bmm: the median of ``repeats`` timed calls."""
+    probe = MatmulProbe(members, rows, width, device)
+    for _ in range(repeats):
+        probe.sample()
+    return probe.rate
 
 
 # --- the benchmark --------------------------------------------------------------------------
@@ -246,24 +265,26 @@ def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
         trainer.env_step()
         learner.update(trainer.buffer)
     device = trainer.device
-    _sync(device)
+    obs_dim, act_dim = env_dims(trainer.env)
+    shapes = Shapes.of(config, obs_dim, act_dim)
+    probe = MatmulProbe(shapes.critics, args.batch_size, max(args.hidden_sizes), device)
     critic_updates = 0
-    env_time = update_time = 0.0
-    start = time.perf_counter()
+    elapsed = env_time = update_time = 0.0
     for _ in range(args.steps):
+        _sync(device)
         tick = time.perf_counter()
         trainer.env_step()
         tock = time.perf_counter()
         critic_updates += learner.update(trainer.buffer)
+        _sync(device)
+        done = time.perf_counter()
         env_time += tock - tick
-        update_time += time.perf_counter() - tock
-    _sync(device)
-    elapsed = time.perf_counter() - start
-    obs_dim, act_dim = env_dims(trainer.env)
-    shapes = Shapes.of(config, obs_dim, act_dim)
+        update_time += done - tock
+        elapsed += done - tick
+        probe.sample()  # untimed: the matmul rate under the same load as this step
     utd = critic_updates / args.steps
     flops = env_step_flops(shapes, utd)
-    rate = measure_matmul_rate(shapes.critics, args.batch_size, max(args.hidden_sizes), device)
+    rate = probe.rate
     steps_per_s = args.steps / elapsed
     achieved = flops * steps_per_s
     return {
