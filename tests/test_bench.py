@@ -101,3 +101,23 @@ def test_bench_subcommand(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert main(argv) == 0
     assert "sac" in capsys.readouterr().out
     assert list(json.loads(out.read_text())["results"]) == ["sac"]
+
+
+def test_replay_nbytes_is_the_analytic_count() -> None:
+    from idsrl.buffer import ReplayBuffer
+
+    # Ant-v5 sizes (obs 105, act 8), N=8: 4 * (2*105 + 8 + 3 + 8) = 916 bytes per transition.
+    buf = ReplayBuffer(1_000, 105, 8, 8, 1.0, torch.device("cpu"), 0)
+    assert buf.nbytes() == 1_000 * 916
+
+
+def test_threads_config_sets_torch_threads() -> None:
+    from idsrl.trainer import Trainer
+
+    before = torch.get_num_threads()
+    try:
+        Trainer(Config(algo="sac", env="Pendulum-v1", steps=10, learning_starts=0,
+                       hidden_sizes=(8,), batch_size=8, buffer_size=16, threads=1))  # fmt: skip
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
