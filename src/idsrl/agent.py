@@ -85,9 +85,14 @@ def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> T
     """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
     resolved = resolve(config)
     run_dir = None if resolved.out is None else Path(resolved.out)
+    loaded = None
     if run_dir is not None:
-        _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
-    trainer = Trainer(resolved, resume=resume)
+        loaded = _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
+    # Build everything (env, networks, replay) before touching the run directory, so that a
+    # config that fails here leaves an existing run as it was.
+    trainer = Trainer(resolved, resume=resume, resume_state=loaded)
+    if run_dir is not None and overwrite and not resume:
+        _clear_run(run_dir)
     try:
         metrics = trainer.train()
     finally:
@@ -97,27 +102,46 @@ def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> T
     return TrainResult(Agent(trainer.learner, trainer.env.action_space), metrics, run_dir)
 
 
-def _check_run_dir(run_dir: Path, config: Config, *, resume: bool, overwrite: bool) -> None:
-    has_run = (run_dir / "config.json").exists() or (run_dir / "checkpoints").exists()
+def _check_run_dir(
+    run_dir: Path, config: Config, *, resume: bool, overwrite: bool
+) -> tuple[dict[str, Any], Path] | None:
+    """Refuse a run directory that cannot be used; on resume, return its latest checkpoint."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"the run directory {run_dir} exists and is not a directory")
+    has_run = any((run_dir / name).exists() for name in RUN_FILES)
     if resume:
         if not (run_dir / "checkpoints").is_dir():
-            raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/")
-        state = load_latest(run_dir)[0]
-        saved = resolve(from_json_dict(state["config"]))
+            hint = (
+                " (the run stopped before its first checkpoint; start it again with --overwrite)"
+                if has_run
+                else ""
+            )
+            raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/{hint}")
+        loaded = load_latest(run_dir)
+        saved = resolve(from_json_dict(loaded[0]["config"]))
         _check_same_run(saved, config)
-        return
+        return loaded
     if has_run and not overwrite:
         raise ConfigError(
             f"{run_dir} already holds a run; pass --resume to continue it or --overwrite to "
             "replace it"
         )
-    if has_run and overwrite:
-        import shutil
+    return None
 
-        for name in ("checkpoints", "tb"):
-            shutil.rmtree(run_dir / name, ignore_errors=True)
-        for name in ("metrics.csv", "config.json"):
-            (run_dir / name).unlink(missing_ok=True)
+
+#: What a run writes in its directory (``--overwrite`` deletes exactly these).
+RUN_FILES = ("checkpoints", "tb", "metrics.csv", "config.json", "nonfinite.json")
+
+
+def _clear_run(run_dir: Path) -> None:
+    import shutil
+
+    for name in RUN_FILES:
+        path = run_dir / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
 
 
 def _check_same_run(saved: Config, new: Config) -> None:

@@ -72,7 +72,10 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
 
 
 def load_latest(run_dir: Path) -> tuple[dict[str, Any], Path]:
-    """The newest readable checkpoint of a run, falling back (with a warning) past bad ones."""
+    """The newest readable checkpoint of a run, falling back (with a warning) past bad ones.
+
+    The warning names the skipped file(s), why each was skipped, and the file used instead.
+    """
     candidates = list_checkpoints(run_dir)
     if not candidates:
         raise CheckpointError(f"no checkpoint in {Path(run_dir) / 'checkpoints'}")
@@ -84,9 +87,37 @@ def load_latest(run_dir: Path) -> tuple[dict[str, Any], Path]:
             errors.append(str(exc))
             continue
         if errors:
+            # stacklevel=1: the same fallback, reached by several loads of one resume, is
+            # reported once (the warning registry keys on message and location).
             warnings.warn(
-                f"skipped unreadable checkpoint(s) ({'; '.join(errors)}); using {path}",
-                stacklevel=2,
+                f"skipped unreadable checkpoint(s) ({'; '.join(errors)}); falling back to the "
+                f"previous checkpoint {path}",
+                CheckpointFallbackWarning,
+                stacklevel=1,
             )
         return state, path
     raise CheckpointError("no readable checkpoint: " + "; ".join(errors))
+
+
+class CheckpointFallbackWarning(UserWarning):
+    """A checkpoint was unreadable and an older one was used."""
+
+
+def quarantine_newer(run_dir: Path, used: Path) -> list[Path]:
+    """Before a resume from ``used``: rename every newer (hence unreadable) checkpoint to
+    ``*.pt.corrupt`` and delete temporary files a killed writer left behind.
+
+    Renamed files no longer count among the ``KEEP`` newest, so a bad file cannot displace a
+    good one; they are kept for inspection. Returns the renamed paths.
+    """
+    folder = Path(run_dir) / "checkpoints"
+    moved: list[Path] = []
+    for path in list_checkpoints(run_dir):
+        if path == used:
+            break
+        target = path.with_name(path.name + ".corrupt")
+        path.replace(target)
+        moved.append(target)
+    for tmp in folder.glob(".checkpoint-*.tmp"):
+        tmp.unlink(missing_ok=True)
+    return moved

@@ -12,7 +12,11 @@ from typing import Annotated
 import tyro
 
 from idsrl.config import Config
-from idsrl.errors import IdsrlError
+from idsrl.errors import ConfigError, IdsrlError, NonFiniteError, TrainingInterrupted
+
+#: Exit codes: 0 done; 1 the run failed (NaN/inf, I/O error); 2 bad input (usage, config,
+#: checkpoint, env); 128 + signal number when SIGINT (130) or SIGTERM (143) stopped a run.
+EXIT_FAILED, EXIT_USAGE = 1, 2
 
 
 @dataclass
@@ -25,6 +29,9 @@ class TrainCommand:
     flag; only --steps, --device, --progress, --tensorboard, --checkpoint-every may change)."""
     overwrite: bool = False
     """Replace the run already in --out instead of refusing."""
+    config_file: Annotated[Path | None, tyro.conf.arg(name="config", metavar="FILE")] = None
+    """A JSON file of config fields (e.g. {"algo": "sac", "steps": 50000}); flags given on the
+    command line override its values. A run's config.json works too."""
 
 
 @dataclass
@@ -74,20 +81,41 @@ def _evaluate(cmd: EvaluateCommand) -> int:
     return 0
 
 
-def _resume_defaults(argv: Sequence[str]) -> TrainCommand | None:
-    """With --resume DIR, the saved config becomes the default of every train flag."""
+def _flag_value(argv: Sequence[str], flag: str) -> str | None:
+    """The value of ``--flag VALUE`` or ``--flag=VALUE`` in ``argv`` (the last one wins)."""
+    found = None
     for i, arg in enumerate(argv):
-        value = None
-        if arg == "--resume" and i + 1 < len(argv):
-            value = argv[i + 1]
-        elif arg.startswith("--resume="):
-            value = arg.split("=", 1)[1]
-        if value is not None and value != "None":
-            from idsrl.agent import resume_config
+        if arg == "--":
+            break
+        if arg == flag and i + 1 < len(argv):
+            found = argv[i + 1]
+        elif arg.startswith(flag + "="):
+            found = arg.split("=", 1)[1]
+    return None if found == "None" else found
 
-            config = resume_config(Path(value))
-            return TrainCommand(config=config, resume=Path(value))
+
+def _train_defaults(argv: Sequence[str]) -> TrainCommand | None:
+    """With --resume DIR the saved config, with --config FILE the file's config, becomes the
+    default of every train flag (so flags on the command line override it)."""
+    resume, config_file = _flag_value(argv, "--resume"), _flag_value(argv, "--config")
+    if resume is not None and config_file is not None:
+        raise ConfigError("give --resume DIR or --config FILE, not both (a resumed run keeps "
+                          "its saved config)")  # fmt: skip
+    if resume is not None:
+        from idsrl.agent import resume_config
+
+        config = resume_config(Path(resume))
+        return TrainCommand(config=config, resume=Path(resume))
+    if config_file is not None:
+        from idsrl.config import load_json
+
+        return TrainCommand(config=load_json(Path(config_file)), config_file=Path(config_file))
     return None
+
+
+def _interrupted(exc: TrainingInterrupted) -> int:
+    print(f"idsrl: {exc}", file=sys.stderr)
+    return exc.exit_code
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -95,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     try:
         if args and args[0] == "train":
-            default = _resume_defaults(args[1:])
+            default = _train_defaults(args[1:])
             if default is None:
                 cmd = tyro.cli(TrainCommand, args=args[1:], prog="idsrl train")
             else:
@@ -119,11 +147,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             run_calibrate(chosen)
             return 0
         raise AssertionError(f"unhandled command {chosen!r}")
+    except TrainingInterrupted as exc:
+        return _interrupted(exc)
+    except NonFiniteError as exc:
+        print(f"idsrl: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except IdsrlError as exc:
         print(f"idsrl: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    except OSError as exc:  # disk full, permissions, a path that is not a directory, ...
+        print(f"idsrl: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
-        print("idsrl: interrupted", file=sys.stderr)
+        print("idsrl: interrupted (a second signal; the last checkpoint is intact)",
+              file=sys.stderr)  # fmt: skip
         return 130
 
 

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 import tyro
 
@@ -183,6 +186,7 @@ ALGO_PRESETS: dict[str, dict[str, Any]] = {
 
 def resolve(config: Config) -> Config:
     """Return a copy with every ``None`` preset field filled from the algo, validated."""
+    check_types(config)
     if config.algo not in ALGO_PRESETS:
         raise ConfigError(f"unknown algo {config.algo!r}; choose one of {', '.join(ALGOS)}")
     values = dataclasses.asdict(config)
@@ -195,12 +199,87 @@ def resolve(config: Config) -> Config:
     return resolved
 
 
+#: Seeds are offset (``seed + 10_000 + episode`` for evaluation) and fed to torch, NumPy and
+#: Gymnasium, whose common range is the non-negative 63-bit integers.
+MAX_SEED = 2**62
+
+
+def _describe(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Annotated:
+        return _describe(typing.get_args(tp)[0])
+    if origin is Literal:
+        return " or ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " or ".join(_describe(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        return "a list of ints"
+    if origin is dict:
+        return "a JSON object"
+    if tp is type(None):
+        return "null"
+    names = {Path: "a path", bool: "true or false", int: "an integer", float: "a number",
+             str: "a string"}  # fmt: skip
+    return names.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _matches(value: Any, tp: Any) -> bool:
+    origin = typing.get_origin(tp)
+    if origin is Annotated:
+        return _matches(value, typing.get_args(tp)[0])
+    if origin is Literal:
+        return any(value == a and type(value) is type(a) for a in typing.get_args(tp))
+    if origin in (Union, types.UnionType):
+        return any(_matches(value, a) for a in typing.get_args(tp))
+    if origin is tuple:
+        return isinstance(value, (tuple, list)) and all(
+            _matches(v, typing.get_args(tp)[0]) for v in value
+        )
+    if origin is dict:
+        return isinstance(value, dict) and all(isinstance(k, str) for k in value)
+    if tp is type(None):
+        return value is None
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if tp is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if tp is Path:
+        return isinstance(value, (str, Path))
+    return isinstance(value, tp)
+
+
+def check_types(config: Config) -> None:
+    """Raise :class:`ConfigError` naming the first field whose value has the wrong type.
+
+    A dataclass does not check its field types, and a config can come from a JSON file or
+    Python code; a wrong type would otherwise surface later as an unrelated traceback.
+    """
+    hints = typing.get_type_hints(Config, include_extras=True)
+    for f in dataclasses.fields(Config):
+        value = getattr(config, f.name)
+        if not _matches(value, hints[f.name]):
+            raise ConfigError(
+                f"{f.name} must be {_describe(hints[f.name])}, got {value!r} "
+                f"({type(value).__name__})"
+            )
+
+
 def validate(c: Config) -> None:
     """Raise :class:`ConfigError` naming the first invalid field of a resolved config."""
 
     def need(ok: bool, message: str) -> None:
         if not ok:
             raise ConfigError(message)
+
+    check_types(c)
+    for f in dataclasses.fields(c):
+        value = getattr(c, f.name)
+        if isinstance(value, float):
+            need(math.isfinite(value), f"{f.name} must be finite, got {value}")
+    need(0 <= c.seed < MAX_SEED, f"seed must be in [0, 2**62), got {c.seed}")
+    need(isinstance(c.env, str) and c.env.strip() != "", "env must be a Gymnasium env id")
 
     n, per = c.num_members, c.critics_per_member
     assert n is not None and per is not None and c.target_subset is not None
@@ -270,11 +349,13 @@ def from_json_dict(values: dict[str, Any]) -> Config:
     if unknown:
         raise ConfigError(f"unknown config key(s): {', '.join(unknown)}")
     values = dict(values)
-    if values.get("out") is not None:
+    if isinstance(values.get("out"), str):
         values["out"] = Path(values["out"])
-    if "hidden_sizes" in values:
+    if isinstance(values.get("hidden_sizes"), list):
         values["hidden_sizes"] = tuple(values["hidden_sizes"])
-    return Config(**values)
+    config = Config(**values)
+    check_types(config)
+    return config
 
 
 def save_json(config: Config, path: Path) -> None:
@@ -285,11 +366,20 @@ def save_json(config: Config, path: Path) -> None:
 
 
 def load_json(path: Path) -> Config:
-    """Read a config written by :func:`save_json`."""
+    """Read a config file: a JSON object of :class:`Config` fields (any subset; the rest keep
+    their defaults), or a run's ``config.json`` (whose ``"config"`` entry is used).
+
+    Unknown keys and values of the wrong type are a :class:`ConfigError` naming the file.
+    """
     try:
         values = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"cannot read config {path}: {exc}") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc}") from exc
     if not isinstance(values, dict):
-        raise ConfigError(f"config {path} does not hold a JSON object")
-    return from_json_dict(values)
+        raise ConfigError(f"config file {path} does not hold a JSON object")
+    if isinstance(values.get("config"), dict) and "versions" in values:
+        values = values["config"]  # a run directory's config.json record
+    try:
+        return from_json_dict(values)
+    except ConfigError as exc:
+        raise ConfigError(f"config file {path}: {exc}") from exc

@@ -21,3 +21,20 @@ class CheckpointError(IdsrlError):
 
 class NonFiniteError(IdsrlError, FloatingPointError):
     """A NaN or inf appeared in a loss, a Q value or an observation."""
+
+
+class TrainingInterrupted(IdsrlError):
+    """SIGINT or SIGTERM stopped a run after its current step (and, with a run directory,
+    after writing a checkpoint). ``exit_code`` is ``128 + signum`` (130 or 143)."""
+
+    def __init__(
+        self, message: str, *, signum: int, step: int, checkpoint: str | None = None
+    ) -> None:
+        super().__init__(message)
+        self.signum = signum
+        self.step = step
+        self.checkpoint = checkpoint
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum

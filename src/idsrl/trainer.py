@@ -5,12 +5,18 @@ from __future__ import annotations
 import copy
 import csv
 import io
+import itertools
 import json
 import math
+import os
 import random
+import shlex
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import gymnasium as gym
@@ -20,10 +26,10 @@ from tqdm.auto import tqdm
 
 from idsrl import acting
 from idsrl.buffer import ReplayBuffer
-from idsrl.checkpoint import load_latest, save_checkpoint
+from idsrl.checkpoint import load_latest, quarantine_newer, save_checkpoint
 from idsrl.config import Config, resolve, to_json_dict
 from idsrl.envs import env_record, make_env
-from idsrl.errors import ConfigError, EnvError, NonFiniteError
+from idsrl.errors import ConfigError, EnvError, NonFiniteError, TrainingInterrupted
 from idsrl.io import atomic_write_bytes
 from idsrl.learner import EnsembleLearner
 
@@ -34,6 +40,9 @@ METRIC_FIELDS = [
     "alpha_loss", "alpha", "q_mean", "q_std", "critic_updates", "actor_updates",
 ]  # fmt: skip
 _DRAIN_EVERY = 1000  # host sync of the learner's running sums, and the non-finite check
+NONFINITE_REPORT = "nonfinite.json"
+_STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "target_var", "q_mean", "q_std")
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -44,9 +53,51 @@ def resolve_device(name: str) -> torch.device:
         device = torch.device(name)
     except RuntimeError as exc:
         raise ConfigError(f"unknown device {name!r}: {exc}") from exc
+    if device.type not in ("cpu", "cuda", "mps"):
+        raise ConfigError(f"device {name!r} is not supported; use 'auto', 'cpu' or 'cuda[:N]'")
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device {name!r} asked for, but CUDA is not available here")
+    if device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count():
+        raise ConfigError(
+            f"device {name!r} asked for, but only {torch.cuda.device_count()} CUDA device(s) "
+            "are visible"
+        )
     return device
+
+
+def _mlp_params(sizes: list[int]) -> int:
+    return sum(a * b + b for a, b in itertools.pairwise(sizes))
+
+
+def estimated_bytes(config: Config, obs_dim: int, act_dim: int) -> int:
+    """A lower bound on the memory a run allocates up front: the replay storage, the
+    networks with their gradients and Adam moments, and one minibatch's activations."""
+    c = config
+    assert c.num_members is not None and c.critics_per_member is not None
+    n, critics, hidden = c.num_members, c.num_members * c.critics_per_member, c.hidden_sizes
+    replay = c.buffer_size * (2 * obs_dim + act_dim + 3 + n)
+    actor = n * _mlp_params([obs_dim, *hidden, 2 * act_dim])
+    critic = critics * _mlp_params([obs_dim + act_dim, *hidden, 1])
+    activations = c.batch_size * sum(hidden) * (n + 2 * critics)
+    return 4 * (replay + 4 * actor + 5 * critic + activations)
+
+
+def _check_memory(config: Config, obs_dim: int, act_dim: int, device: torch.device) -> None:
+    need = estimated_bytes(config, obs_dim, act_dim)
+    try:
+        if device.type == "cuda":
+            total = int(torch.cuda.mem_get_info(device)[1])
+        else:
+            total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, RuntimeError, AttributeError):
+        return  # unknown total: let the allocation decide
+    if need > total:
+        raise ConfigError(
+            f"this config needs at least {need / 2**30:.1f} GiB on {device} (replay buffer of "
+            f"{config.buffer_size} transitions, networks {config.hidden_sizes}, batch "
+            f"{config.batch_size}), but the device has {total / 2**30:.1f} GiB; lower "
+            "--buffer-size, --hidden-sizes or --batch-size"
+        )
 
 
 class ActionScaler:
@@ -126,7 +177,15 @@ class _EpisodeState:
 class Trainer:
     """Owns the env, the learner, the replay buffer and the run directory of one run."""
 
-    def __init__(self, config: Config, *, resume: bool = False) -> None:
+    def __init__(
+        self,
+        config: Config,
+        *,
+        resume: bool = False,
+        resume_state: tuple[dict[str, Any], Path] | None = None,
+    ) -> None:
+        """``resume_state``: a checkpoint already read by :func:`load_latest` (and the file it
+        came from), so that a resume reads it only once."""
         config = resolve(config)
         self.config = config
         self.device = resolve_device(config.device)
@@ -136,6 +195,7 @@ class Trainer:
         obs_dim, act_dim = env_dims(self.env)
         assert isinstance(self.env.action_space, gym.spaces.Box)
         self.scaler = ActionScaler(self.env.action_space)
+        _check_memory(config, obs_dim, act_dim, self.device)
         _seed_everything(config.seed)
         self.learner = EnsembleLearner(config, obs_dim, act_dim, self.device)
         assert config.num_members is not None and config.bootstrap_prob is not None
@@ -152,9 +212,14 @@ class Trainer:
         self._elapsed = 0.0  # training wall time, summed over resumes
         self._since_row_time = 0.0
         self._since_row_steps = 0
+        # Learner updates since the last drain whose running sums were all finite (counted
+        # on the device, no sync): the step of the first non-finite update follows from it.
+        self._finite_updates = torch.zeros((), dtype=torch.int64, device=self.device)
+        self._last_checkpoint: Path | None = None
+        self._stop_signal: int | None = None
         self._episode = self._start_episode(reset_seed=config.seed)
         if resume:
-            self._restore()
+            self._restore(resume_state)
 
     # --- episodes --------------------------------------------------------------------------
 
@@ -189,11 +254,19 @@ class Trainer:
 
     def env_step(self) -> None:
         action = self.act()
+        step = self.step + 1
+        if not np.all(np.isfinite(action)):
+            self._fail("action", step, f"chosen by the {self.config.algo} policy: {action}",
+                       transition={"obs": self.obs, "action": action})  # fmt: skip
         env_action = self.scaler.to_env(action)
         next_obs, reward, terminated, truncated, _ = self.env.step(env_action)
-        if not np.all(np.isfinite(next_obs)):
-            raise NonFiniteError(f"non-finite observation from {self.config.env} at step "
-                                 f"{self.step + 1}: {next_obs}")  # fmt: skip
+        for quantity, value in (("observation", next_obs), ("reward", reward)):
+            if not np.all(np.isfinite(np.asarray(value, dtype=np.float64))):
+                self._fail(
+                    quantity, step, f"from {self.config.env}: {value}",
+                    transition={"obs": self.obs, "action": action, "reward": reward,
+                                "next_obs": next_obs},
+                )  # fmt: skip
         self.buffer.add(self.obs, action, float(reward), next_obs, terminated, truncated)
         self._episode.actions.append(env_action)
         self._episode.ret += float(reward)
@@ -208,17 +281,23 @@ class Trainer:
         c = self.config
         if self.run_dir is not None:
             self._write_config()
+            if self.step:  # drop any rows a killed run wrote after its last checkpoint
+                self._write_csv()
         writer = self._tensorboard()
         bar = tqdm(
             total=c.steps, initial=self.step, disable=not c.progress, unit="step",
             dynamic_ncols=True, desc=f"{c.algo} {c.env}",
         )  # fmt: skip
+        previous = self._catch_stop_signals()
         try:
             tick = time.perf_counter()
             while self.step < c.steps:
                 self.env_step()
                 if self.step >= c.learning_starts:
                     self.learner.update(self.buffer)
+                    s = self.learner.stats
+                    sums = torch.stack([getattr(s, name) for name in _STAT_NAMES])
+                    self._finite_updates += torch.isfinite(sums).all()
                 if self.step % _DRAIN_EVERY == 0:
                     self._drain()
                 bar.update(1)
@@ -236,11 +315,54 @@ class Trainer:
                     tick = time.perf_counter()
                 elif c.checkpoint_every and self.step % c.checkpoint_every == 0:
                     self.save_checkpoint()
+                if self._stop_signal is not None and self.step < c.steps:
+                    self._stop(self._stop_signal)
         finally:
+            self._restore_signals(previous)
             bar.close()
             if writer is not None:
                 writer.close()
         return self.metrics
+
+    # --- signals ---------------------------------------------------------------------------
+
+    def _catch_stop_signals(self) -> dict[int, Any]:
+        """SIGINT/SIGTERM set a flag; the loop finishes its step, checkpoints and stops. A
+        second signal raises KeyboardInterrupt at once (the last checkpoint stays valid)."""
+        self._stop_signal = None
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+
+        def handler(signum: int, frame: FrameType | None) -> None:
+            if self._stop_signal is not None:
+                raise KeyboardInterrupt
+            self._stop_signal = signum
+
+        previous: dict[int, Any] = {}
+        for signum in _STOP_SIGNALS:
+            previous[signum] = signal.signal(signum, handler)
+        return previous
+
+    @staticmethod
+    def _restore_signals(previous: dict[int, Any]) -> None:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+
+    def _stop(self, signum: int) -> None:
+        name = signal.Signals(signum).name
+        if self.run_dir is None:
+            raise TrainingInterrupted(
+                f"stopped by {name} at step {self.step}; nothing was saved (no run directory)",
+                signum=signum, step=self.step,
+            )  # fmt: skip
+        if self._last_checkpoint is None or _step_of(self._last_checkpoint) != self.step:
+            self.save_checkpoint()
+        command = f"idsrl train --resume {shlex.quote(str(self.run_dir))}"
+        raise TrainingInterrupted(
+            f"stopped by {name} at step {self.step}/{self.config.steps}; checkpoint written to "
+            f"{self._last_checkpoint}. Resume with: {command}",
+            signum=signum, step=self.step, checkpoint=str(self._last_checkpoint),
+        )  # fmt: skip
 
     # --- statistics ------------------------------------------------------------------------
 
@@ -253,13 +375,11 @@ class Trainer:
         updates = self.learner.stats.env_steps
         if updates == 0:
             return host, weight
-        stats = self.learner.drain_stats() if consume else self.learner.peek_stats()
-        for name, value in stats.items():
-            if not math.isfinite(value):
-                raise NonFiniteError(
-                    f"non-finite {name} ({value}) in the {updates} updates before step "
-                    f"{self.step}; the last checkpoint is left as it was"
-                )
+        stats = self.learner.peek_stats()
+        self._check_stats(stats)
+        if consume:
+            self.learner.drain_stats()
+            self._finite_updates.zero_()
         for name, value in stats.items():
             if name in ("critic_updates", "actor_updates"):
                 host[name] = host.get(name, 0.0) + value
@@ -283,6 +403,9 @@ class Trainer:
 
         row: dict[str, float] = {"step": float(self.step)}
         row.update(evaluate_policy(policy, self.eval_env, c.eval_episodes, c.seed + 10_000))
+        for name, value in row.items():
+            if not math.isfinite(value):
+                self._fail(name, self.step, "in the greedy evaluation")
         recent = self.train_returns[-10:]
         row["train_return_mean"] = float(np.mean(recent)) if recent else float("nan")
         row["train_episodes"] = float(len(self.train_returns))
@@ -300,6 +423,107 @@ class Trainer:
         if consume:
             self._host_stats, self._stat_weight, self._since_row_time = {}, 0.0, 0.0
         return row
+
+    # --- the non-finite guard ---------------------------------------------------------------
+
+    def _check_stats(self, stats: dict[str, float]) -> None:
+        bad = [name for name in _STAT_NAMES if not math.isfinite(stats.get(name, 0.0))]
+        if not math.isfinite(stats.get("alpha", 0.0)):
+            bad.append("alpha")
+        if not bad:
+            return
+        updates = self.learner.stats.env_steps
+        first = self.step - updates + 1 + int(self._finite_updates.item())
+        self._fail(bad[0], first, f"in the learner's update (non-finite: {', '.join(bad)}; "
+                   f"detected at step {self.step})", learner_stats=stats)  # fmt: skip
+
+    def _parameters(self) -> dict[str, torch.Tensor]:
+        learner = self.learner
+        named: dict[str, torch.Tensor] = {"log_alpha": learner.log_alpha.detach()}
+        for prefix, module in (("actor", learner.actor), ("critic", learner.critic),
+                               ("target_critic", learner.target_critic)):  # fmt: skip
+            for name, tensor in module.state_dict().items():
+                named[f"{prefix}.{name}"] = tensor
+        return named
+
+    def check_finite(self) -> None:
+        """Raise :class:`NonFiniteError` (writing ``nonfinite.json``) if the learner's running
+        statistics or any network parameter hold a NaN or inf. Run before every checkpoint."""
+        if self.learner.stats.env_steps:
+            self._check_stats(self.learner.peek_stats())
+        params = self._parameters()
+        flags = torch.stack([torch.isfinite(t).all() for t in params.values()]).cpu().tolist()
+        bad = [name for name, ok in zip(params, flags, strict=True) if not ok]
+        if bad:
+            self._fail(f"parameter {bad[0]}", self.step,
+                       f"({len(bad)} tensor(s) hold NaN or inf: "
+                       f"{', '.join(bad[:5])}{' ...' if len(bad) > 5 else ''})")  # fmt: skip
+
+    def _fail(
+        self,
+        quantity: str,
+        step: int,
+        detail: str,
+        *,
+        transition: dict[str, Any] | None = None,
+        learner_stats: dict[str, float] | None = None,
+    ) -> None:
+        """Stop the run: write the debugging report and raise :class:`NonFiniteError`."""
+        report: dict[str, Any] = {
+            "quantity": quantity,
+            "step": step,
+            "detected_at_step": self.step,
+            "detail": detail,
+            "env": self.config.env,
+            "last_checkpoint": self._last_checkpoint and str(self._last_checkpoint),
+        }
+        if learner_stats is not None:
+            report["learner_stats"] = learner_stats
+            report["learner_updates_in_window"] = self.learner.stats.env_steps
+        if transition is not None:
+            report["transition"] = {k: _summary(v) for k, v in transition.items()}
+        report.update(_safe(self._diagnostics))
+        where = ""
+        if self.run_dir is not None:
+            path = self.run_dir / NONFINITE_REPORT
+            try:
+                atomic_write_bytes(path, json.dumps(_json_safe(report), indent=2).encode())
+                where = f"; batch and parameter statistics in {path}"
+            except OSError as exc:
+                where = f"; could not write {path}: {exc}"
+        kept = (
+            f"the last good checkpoint, {self._last_checkpoint}, is untouched"
+            if self._last_checkpoint is not None
+            else "no checkpoint was written"
+        )
+        raise NonFiniteError(f"non-finite {quantity} at step {step} {detail}; the run was "
+                             f"stopped and {kept}{where}")  # fmt: skip
+
+    def _diagnostics(self) -> dict[str, Any]:
+        """Statistics of the parameters, of the replay contents and of one probe minibatch
+        (the batch that failed is not kept; a fresh uniform one from the same replay is)."""
+        out: dict[str, Any] = {
+            "parameters": {name: _summary(t) for name, t in self._parameters().items()}
+        }
+        size = self.buffer.size
+        out["replay"] = {"size": size}
+        if size:
+            for name, tensor in self.buffer._tensors().items():
+                out["replay"][name] = _summary(tensor[:size])
+        if size and self.step >= self.config.learning_starts:
+            with torch.no_grad():
+                batch = self.buffer.sample(min(self.config.batch_size, size))
+                probe: dict[str, Any] = {
+                    name: _summary(getattr(batch, name))
+                    for name in ("obs", "act", "reward", "next_obs", "terminated")
+                }
+                n = self.learner.num_critics
+                probe["q"] = _summary(
+                    self.learner.critic(batch.obs, batch.act.unsqueeze(0).expand(n, -1, -1))
+                )
+                probe["target_y"] = _summary(self.learner.targets(batch)[0])
+                out["probe_batch"] = probe
+        return out
 
     # --- files -----------------------------------------------------------------------------
 
@@ -321,8 +545,13 @@ class Trainer:
             return None
         from torch.utils.tensorboard import SummaryWriter
 
-        # purge_step drops events a killed run wrote after its last checkpoint.
-        return SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
+        # purge_step drops the events, at steps >= purge_step, that a killed run wrote after
+        # its last checkpoint. The checkpoint's own step keeps its row when that row is kept.
+        purge = None
+        if self.step:
+            kept = bool(self.metrics) and int(self.metrics[-1]["step"]) == self.step
+            purge = self.step + 1 if kept else self.step
+        return SummaryWriter(str(self.run_dir / "tb"), purge_step=purge)
 
     def _write_metrics(self, writer: Any, row: dict[str, float]) -> None:
         if writer is not None:
@@ -330,6 +559,10 @@ class Trainer:
                 if name != "step":
                     writer.add_scalar(name, value, int(row["step"]))
             writer.flush()
+        self._write_csv()
+
+    def _write_csv(self) -> None:
+        """Rewrite metrics.csv from the rows in memory (atomically, so never half a file)."""
         if self.run_dir is None:
             return
         text = io.StringIO()
@@ -356,15 +589,22 @@ class Trainer:
         }
 
     def save_checkpoint(self) -> Path | None:
-        """Write a checkpoint of the whole run state (no-op without a run directory)."""
+        """Write a checkpoint of the whole run state (no-op without a run directory).
+
+        Refuses (:class:`NonFiniteError`) to save a state holding a NaN or inf, so the
+        checkpoints on disk are always good ones."""
         if self.run_dir is None:
             return None
-        return save_checkpoint(self.run_dir, self.step, self.state_dict())
+        self.check_finite()
+        self._last_checkpoint = save_checkpoint(self.run_dir, self.step, self.state_dict())
+        return self._last_checkpoint
 
-    def _restore(self) -> None:
+    def _restore(self, loaded: tuple[dict[str, Any], Path] | None = None) -> None:
         if self.run_dir is None:
             raise ConfigError("resuming needs the run directory (--out or --resume DIR)")
-        state, _ = load_latest(self.run_dir)
+        state, path = load_latest(self.run_dir) if loaded is None else loaded
+        quarantine_newer(self.run_dir, path)
+        self._last_checkpoint = path
         self.learner.load_state_dict(state["learner"])
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
@@ -377,6 +617,46 @@ class Trainer:
         self._host_stats = dict(state["host_stats"])
         self._stat_weight = float(state["stat_weight"])
         self._replay_episode(state["episode"], state["obs"])
+        self._finite_updates.fill_(self.learner.stats.env_steps)
+
+
+def _step_of(path: Path) -> int:
+    return int(path.stem.split("-")[-1])
+
+
+def _summary(value: Any) -> Any:
+    """min/max/mean over the finite entries of an array, and how many are NaN or inf."""
+    t = torch.as_tensor(np.asarray(value.detach().cpu() if torch.is_tensor(value) else value,
+                                   dtype=np.float64))  # fmt: skip
+    finite = t[torch.isfinite(t)]
+    return {
+        "shape": list(t.shape),
+        "nan": int(torch.isnan(t).sum()),
+        "inf": int(torch.isinf(t).sum()),
+        "min": float(finite.min()) if finite.numel() else None,
+        "max": float(finite.max()) if finite.numel() else None,
+        "mean": float(finite.mean()) if finite.numel() else None,
+    }
+
+
+def _safe(fn: Any) -> dict[str, Any]:
+    # The report must never hide the error it reports.
+    try:
+        result: dict[str, Any] = fn()
+        return result
+    except Exception as exc:
+        return {"diagnostics_error": repr(exc)}
+
+
+def _json_safe(value: Any) -> Any:
+    """Strict JSON: NaN and inf become the strings "nan", "inf", "-inf"."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
 
 
 def _seed_everything(seed: int) -> None:
