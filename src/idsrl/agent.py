@@ -110,13 +110,7 @@ def _check_run_dir(
         raise ConfigError(f"the run directory {run_dir} exists and is not a directory")
     has_run = any((run_dir / name).exists() for name in RUN_FILES)
     if resume:
-        if not (run_dir / "checkpoints").is_dir():
-            hint = (
-                " (the run stopped before its first checkpoint; start it again with --overwrite)"
-                if has_run
-                else ""
-            )
-            raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/{hint}")
+        _check_resumable(run_dir)
         loaded = load_latest(run_dir)
         saved = resolve(from_json_dict(loaded[0]["config"]))
         _check_same_run(saved, config)
@@ -127,6 +121,17 @@ def _check_run_dir(
             "replace it"
         )
     return None
+
+
+def _check_resumable(run_dir: Path) -> None:
+    if not (run_dir / "checkpoints").is_dir():
+        has_run = any((run_dir / name).exists() for name in RUN_FILES)
+        hint = (
+            " (the run stopped before its first checkpoint; start it again with --overwrite)"
+            if has_run
+            else ""
+        )
+        raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/{hint}")
 
 
 #: What a run writes in its directory (``--overwrite`` deletes exactly these).
@@ -154,6 +159,7 @@ def _check_same_run(saved: Config, new: Config) -> None:
 
 def resume_config(run_dir: str | Path, **changes: Any) -> Config:
     """The saved config of a run, with ``changes`` (e.g. ``steps=...``) applied."""
+    _check_resumable(Path(run_dir))
     state = load_latest(Path(run_dir))[0]
     config = from_json_dict(state["config"])
     return dataclasses.replace(config, out=Path(run_dir), **changes)

@@ -256,6 +256,7 @@ class Trainer:
         action = self.act()
         step = self.step + 1
         if not np.all(np.isfinite(action)):
+            self.check_finite()  # a non-finite learner is the likelier cause: name it first
             self._fail("action", step, f"chosen by the {self.config.algo} policy: {action}",
                        transition={"obs": self.obs, "action": action})  # fmt: skip
         env_action = self.scaler.to_env(action)
