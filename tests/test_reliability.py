@@ -35,6 +35,7 @@ from idsrl.checkpoint import (
 )
 from idsrl.cli import main
 from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
+from idsrl.learner import EnsembleLearner
 from idsrl.trainer import NONFINITE_REPORT, Trainer
 
 TIMING = {"wall_time", "env_steps_per_s"}
@@ -112,8 +113,15 @@ def one_thread() -> Iterator[None]:
 # --- signals -------------------------------------------------------------------------------
 
 
+class _Crash(Exception):
+    pass
+
+
 def test_sigint_checkpoints_and_resume_continues_exactly(
-    tmp_path: Path, reference: list[dict[str, float]], capsys: pytest.CaptureFixture[str]
+    tmp_path: Path,
+    reference: list[dict[str, float]],
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     out = tmp_path / "run"
     idsrl_faults.ARMED[:] = [int(signal.SIGINT)]
@@ -125,9 +133,19 @@ def test_sigint_checkpoints_and_resume_continues_exactly(
     assert list_checkpoints(out)[0].name == f"checkpoint-{SIGNAL_AT:010d}.pt"
     # The previous handlers are back once train() returns.
     assert signal.getsignal(signal.SIGINT) is handler
-    # A stale row after the checkpoint (as a killed run may leave) must not survive a resume.
+    # A stale row after the checkpoint (as a killed run may leave) is dropped as soon as the
+    # resumed run starts: here it crashes at its first update, before any evaluation.
     with open(out / "metrics.csv", "a") as handle:
         handle.write("200" + ",0" * 19 + "\n")
+
+    def crash(*args: object) -> None:
+        raise _Crash
+
+    with monkeypatch.context() as patch:
+        patch.setattr(EnsembleLearner, "update", crash)
+        with pytest.raises(_Crash):
+            train(resume_config(out), resume=True)
+    assert [int(r["step"]) for r in read_csv(out / "metrics.csv")] == [100]
     assert main(["train", "--resume", str(out)]) == 0
     assert comparable(read_csv(out / "metrics.csv")) == comparable(reference)
 
@@ -337,6 +355,7 @@ def test_sigkill_at_random_points_then_resume_is_exact(
     if proc.poll() is None:
         proc.wait(timeout=240)
     assert proc.returncode == 0, (tmp_path / f"log{len(interruptions)}").read_text()
+    print("interruptions (signal, exit code, newest checkpoint, metrics rows):", interruptions)
     expected = comparable(train(cfg(None, steps=500, env_kwargs={"fault": "none"})).metrics)
     assert comparable(read_csv(out / "metrics.csv")) == expected, interruptions
     # TensorBoard: one event per evaluation step, none lost or duplicated, same values.
