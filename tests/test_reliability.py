@@ -157,6 +157,28 @@ def test_sigterm_without_run_dir_and_exit_code() -> None:
     assert info.value.exit_code == 143 and info.value.step == 20
 
 
+def _tb_steps(out: Path, tag: str = "eval_return_mean") -> list[tuple[int, float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "tb"))
+    events.Reload()
+    return [(e.step, e.value) for e in events.Scalars(tag)]
+
+
+def test_tensorboard_keeps_one_event_per_row_across_resumes(
+    tmp_path: Path, reference: list[dict[str, float]]
+) -> None:
+    out = tmp_path / "run"
+    # Stop on an evaluation step (its row is kept), then off the grid (its end row is not).
+    train(cfg(out, steps=200, tensorboard=True))
+    train(resume_config(out, steps=250), resume=True)
+    train(resume_config(out, steps=300), resume=True)
+    steps = _tb_steps(out)
+    assert [s for s, _ in steps] == [100, 200, 300]
+    assert [v for _, v in steps] == pytest.approx([r["eval_return_mean"] for r in reference])
+    assert comparable(read_csv(out / "metrics.csv")) == comparable(reference)
+
+
 # --- checkpoints ---------------------------------------------------------------------------
 
 
@@ -359,13 +381,9 @@ def test_sigkill_at_random_points_then_resume_is_exact(
     expected = comparable(train(cfg(None, steps=500, env_kwargs={"fault": "none"})).metrics)
     assert comparable(read_csv(out / "metrics.csv")) == expected, interruptions
     # TensorBoard: one event per evaluation step, none lost or duplicated, same values.
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(out / "tb"))
-    events.Reload()
-    scalars = events.Scalars("eval_return_mean")
-    assert [e.step for e in scalars] == [100, 200, 300, 400, 500], interruptions
-    assert [e.value for e in scalars] == pytest.approx([r["eval_return_mean"] for r in expected])
+    steps = _tb_steps(out)
+    assert [s for s, _ in steps] == [100, 200, 300, 400, 500], interruptions
+    assert [v for _, v in steps] == pytest.approx([r["eval_return_mean"] for r in expected])
 
 
 # --- hostile input -------------------------------------------------------------------------
