@@ -45,7 +45,7 @@ TESTS = Path(__file__).resolve().parent
 # One small IDS run (N=2) on the fault env, unarmed: plain Pendulum-v1. Evaluations every 100
 # steps and checkpoints every 60, so a crash usually leaves metrics rows newer than the last
 # checkpoint, and checkpoints fall mid-episode (episodes are 200 steps).
-SIGNAL_AT = 170
+SIGNAL_AT = 100  # mid-episode, and an evaluation step: its row must survive the resume
 BASE: dict[str, Any] = dict(
     algo="ids", env=idsrl_faults.QUALIFIED_ID, steps=300, learning_starts=100, eval_every=100,
     eval_episodes=1, hidden_sizes=(16,), batch_size=16, buffer_size=2_000, num_members=2,
@@ -86,9 +86,22 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(handle))
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread() -> Iterator[None]:
+    # Subprocesses run with OMP_NUM_THREADS=1; the in-process runs they are compared with must
+    # use the same thread count to be bit-identical. (One thread is also much faster for these
+    # tiny networks on a busy machine.)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def reference() -> list[dict[str, float]]:
-    """The uninterrupted run (in-process, this process's torch thread count)."""
+    """The uninterrupted run."""
     return train(cfg(None)).metrics
 
 
@@ -96,18 +109,6 @@ def reference() -> list[dict[str, float]]:
 def _disarm() -> Iterator[None]:
     yield
     idsrl_faults.ARMED.clear()  # never leave a signal pending for a later test
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    # Subprocesses run with OMP_NUM_THREADS=1 (fast on a busy machine); a reference computed
-    # here must use the same thread count to be bit-identical.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 # --- signals -------------------------------------------------------------------------------
@@ -126,7 +127,7 @@ def test_sigint_checkpoints_and_resume_continues_exactly(
     out = tmp_path / "run"
     idsrl_faults.ARMED[:] = [int(signal.SIGINT)]
     handler = signal.getsignal(signal.SIGINT)
-    assert main(["train", *flags(cfg(out))]) == 130
+    assert main(["train", *flags(cfg(out, tensorboard=True))]) == 130
     err = capsys.readouterr().err
     assert f"stopped by SIGINT at step {SIGNAL_AT}/300" in err
     assert f"Resume with: idsrl train --resume {out}" in err and "Traceback" not in err
@@ -148,6 +149,11 @@ def test_sigint_checkpoints_and_resume_continues_exactly(
     assert [int(r["step"]) for r in read_csv(out / "metrics.csv")] == [100]
     assert main(["train", "--resume", str(out)]) == 0
     assert comparable(read_csv(out / "metrics.csv")) == comparable(reference)
+    # TensorBoard: the row at the checkpoint's step is kept (purge_step is one past it), the
+    # rows after it are written once.
+    steps = _tb_steps(out)
+    assert [s for s, _ in steps] == [100, 200, 300]
+    assert [v for _, v in steps] == pytest.approx([r["eval_return_mean"] for r in reference])
 
 
 def test_sigterm_without_run_dir_and_exit_code() -> None:
@@ -163,20 +169,6 @@ def _tb_steps(out: Path, tag: str = "eval_return_mean") -> list[tuple[int, float
     events = EventAccumulator(str(out / "tb"))
     events.Reload()
     return [(e.step, e.value) for e in events.Scalars(tag)]
-
-
-def test_tensorboard_keeps_one_event_per_row_across_resumes(
-    tmp_path: Path, reference: list[dict[str, float]]
-) -> None:
-    out = tmp_path / "run"
-    # Stop on an evaluation step (its row is kept), then off the grid (its end row is not).
-    train(cfg(out, steps=200, tensorboard=True))
-    train(resume_config(out, steps=250), resume=True)
-    train(resume_config(out, steps=300), resume=True)
-    steps = _tb_steps(out)
-    assert [s for s, _ in steps] == [100, 200, 300]
-    assert [v for _, v in steps] == pytest.approx([r["eval_return_mean"] for r in reference])
-    assert comparable(read_csv(out / "metrics.csv")) == comparable(reference)
 
 
 # --- checkpoints ---------------------------------------------------------------------------
@@ -350,9 +342,7 @@ def _stop_after_progress(
 
 
 @pytest.mark.parametrize("seed", [0])
-def test_sigkill_at_random_points_then_resume_is_exact(
-    tmp_path: Path, seed: int, one_thread: None
-) -> None:
+def test_sigkill_at_random_points_then_resume_is_exact(tmp_path: Path, seed: int) -> None:
     rng = random.Random(seed)
     out = tmp_path / "run"
     config = cfg(out, steps=500, tensorboard=True, env_kwargs={"fault": "none"})
@@ -495,6 +485,18 @@ def test_parse_errors_exit_2_without_traceback(
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert args[0] in err and "Traceback" not in err
+
+
+def test_a_run_dir_in_use_is_refused(tmp_path: Path) -> None:
+    import fcntl
+
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / ".lock", "a+") as handle:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)  # another "process"
+        with pytest.raises(IdsrlError, match="another idsrl process"):
+            train(cfg(out))
+    assert sorted(p.name for p in out.iterdir()) == [".lock"]
 
 
 def test_run_dir_refusals_leave_the_existing_run_alone(

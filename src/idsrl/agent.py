@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,7 @@ from idsrl import acting
 from idsrl.checkpoint import load_latest, read_checkpoint
 from idsrl.config import Config, from_json_dict, resolve
 from idsrl.errors import ConfigError
+from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
 from idsrl.trainer import (
     ActionScaler,
@@ -85,19 +87,27 @@ def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> T
     """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
     resolved = resolve(config)
     run_dir = None if resolved.out is None else Path(resolved.out)
-    loaded = None
-    if run_dir is not None:
-        loaded = _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
-    # Build everything (env, networks, replay) before touching the run directory, so that a
-    # config that fails here leaves an existing run as it was.
-    trainer = Trainer(resolved, resume=resume, resume_state=loaded)
-    if run_dir is not None and overwrite and not resume:
-        _clear_run(run_dir)
-    try:
-        metrics = trainer.train()
-    finally:
-        trainer.env.close()
-        trainer.eval_env.close()
+    with contextlib.ExitStack() as stack:
+        # One process per run directory: locked now if it exists, else once it is created.
+        locked = run_dir is not None and run_dir.is_dir()
+        if locked:
+            assert run_dir is not None
+            stack.enter_context(run_lock(run_dir))
+        loaded = None
+        if run_dir is not None:
+            loaded = _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
+        # Build everything (env, networks, replay) before touching the run directory, so that
+        # a config that fails here leaves an existing run as it was (and creates no directory).
+        trainer = Trainer(resolved, resume=resume, resume_state=loaded)
+        try:
+            if run_dir is not None and not locked:
+                stack.enter_context(run_lock(run_dir))
+            if run_dir is not None and overwrite and not resume:
+                _clear_run(run_dir)
+            metrics = trainer.train()
+        finally:
+            trainer.env.close()
+            trainer.eval_env.close()
     assert isinstance(trainer.env.action_space, gym.spaces.Box)
     return TrainResult(Agent(trainer.learner, trainer.env.action_space), metrics, run_dir)
 
