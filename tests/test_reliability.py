@@ -341,7 +341,7 @@ def _stop_after_progress(
     return proc.wait(timeout=120)
 
 
-@pytest.mark.parametrize("seed", [0])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_sigkill_at_random_points_then_resume_is_exact(tmp_path: Path, seed: int) -> None:
     rng = random.Random(seed)
     out = tmp_path / "run"
