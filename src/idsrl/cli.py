@@ -159,8 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"idsrl: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        print("idsrl: interrupted (a second signal; the last checkpoint is intact)",
-              file=sys.stderr)  # fmt: skip
+        print("idsrl: interrupted (before training started, or by a second signal); the "
+              "checkpoints already written are intact", file=sys.stderr)  # fmt: skip
         return 130
 
 
