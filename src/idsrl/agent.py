@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,7 @@ from idsrl import acting
 from idsrl.checkpoint import load_latest, read_checkpoint
 from idsrl.config import Config, from_json_dict, resolve
 from idsrl.errors import ConfigError
+from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
 from idsrl.trainer import (
     ActionScaler,
@@ -85,39 +87,76 @@ def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> T
     """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
     resolved = resolve(config)
     run_dir = None if resolved.out is None else Path(resolved.out)
-    if run_dir is not None:
-        _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
-    trainer = Trainer(resolved, resume=resume)
-    try:
-        metrics = trainer.train()
-    finally:
-        trainer.env.close()
-        trainer.eval_env.close()
+    with contextlib.ExitStack() as stack:
+        # One process per run directory: locked now if it exists, else once it is created.
+        locked = run_dir is not None and run_dir.is_dir()
+        if locked:
+            assert run_dir is not None
+            stack.enter_context(run_lock(run_dir))
+        loaded = None
+        if run_dir is not None:
+            loaded = _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
+        # Build everything (env, networks, replay) before touching the run directory, so that
+        # a config that fails here leaves an existing run as it was (and creates no directory).
+        trainer = Trainer(resolved, resume=resume, resume_state=loaded)
+        try:
+            if run_dir is not None and not locked:
+                stack.enter_context(run_lock(run_dir))
+            if run_dir is not None and overwrite and not resume:
+                _clear_run(run_dir)
+            metrics = trainer.train()
+        finally:
+            trainer.env.close()
+            trainer.eval_env.close()
     assert isinstance(trainer.env.action_space, gym.spaces.Box)
     return TrainResult(Agent(trainer.learner, trainer.env.action_space), metrics, run_dir)
 
 
-def _check_run_dir(run_dir: Path, config: Config, *, resume: bool, overwrite: bool) -> None:
-    has_run = (run_dir / "config.json").exists() or (run_dir / "checkpoints").exists()
+def _check_run_dir(
+    run_dir: Path, config: Config, *, resume: bool, overwrite: bool
+) -> tuple[dict[str, Any], Path] | None:
+    """Refuse a run directory that cannot be used; on resume, return its latest checkpoint."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"the run directory {run_dir} exists and is not a directory")
+    has_run = any((run_dir / name).exists() for name in RUN_FILES)
     if resume:
-        if not (run_dir / "checkpoints").is_dir():
-            raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/")
-        state = load_latest(run_dir)[0]
-        saved = resolve(from_json_dict(state["config"]))
+        _check_resumable(run_dir)
+        loaded = load_latest(run_dir)
+        saved = resolve(from_json_dict(loaded[0]["config"]))
         _check_same_run(saved, config)
-        return
+        return loaded
     if has_run and not overwrite:
         raise ConfigError(
             f"{run_dir} already holds a run; pass --resume to continue it or --overwrite to "
             "replace it"
         )
-    if has_run and overwrite:
-        import shutil
+    return None
 
-        for name in ("checkpoints", "tb"):
-            shutil.rmtree(run_dir / name, ignore_errors=True)
-        for name in ("metrics.csv", "config.json"):
-            (run_dir / name).unlink(missing_ok=True)
+
+def _check_resumable(run_dir: Path) -> None:
+    if not (run_dir / "checkpoints").is_dir():
+        has_run = any((run_dir / name).exists() for name in RUN_FILES)
+        hint = (
+            " (the run stopped before its first checkpoint; start it again with --overwrite)"
+            if has_run
+            else ""
+        )
+        raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/{hint}")
+
+
+#: What a run writes in its directory (``--overwrite`` deletes exactly these).
+RUN_FILES = ("checkpoints", "tb", "metrics.csv", "config.json", "nonfinite.json")
+
+
+def _clear_run(run_dir: Path) -> None:
+    import shutil
+
+    for name in RUN_FILES:
+        path = run_dir / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
 
 
 def _check_same_run(saved: Config, new: Config) -> None:
@@ -130,6 +169,7 @@ def _check_same_run(saved: Config, new: Config) -> None:
 
 def resume_config(run_dir: str | Path, **changes: Any) -> Config:
     """The saved config of a run, with ``changes`` (e.g. ``steps=...``) applied."""
+    _check_resumable(Path(run_dir))
     state = load_latest(Path(run_dir))[0]
     config = from_json_dict(state["config"])
     return dataclasses.replace(config, out=Path(run_dir), **changes)
