@@ -357,6 +357,11 @@ def test_sigkill_at_random_points_then_resume_is_exact(tmp_path: Path, seed: int
         interruptions.append((signum.name, code, _newest_step(out), len(rows)))
         if code is None:
             break  # the run finished first; what it wrote is checked all the same
+        if code == -signum and _newest_step(out) == 500:
+            # The signal landed after the loop had finished and its handler was gone: the
+            # run is complete, so this is the same as finishing first.
+            proc = None
+            break
         if signum == signal.SIGTERM:
             log = (tmp_path / f"log{i}").read_text()
             assert code == 143, log
@@ -364,9 +369,10 @@ def test_sigkill_at_random_points_then_resume_is_exact(tmp_path: Path, seed: int
         else:
             assert code == -signal.SIGKILL
         proc = _launch(["--resume", str(out)], tmp_path / f"log{i + 1}")
-    if proc.poll() is None:
-        proc.wait(timeout=240)
-    assert proc.returncode == 0, (tmp_path / f"log{len(interruptions)}").read_text()
+    if proc is not None:
+        if proc.poll() is None:
+            proc.wait(timeout=240)
+        assert proc.returncode == 0, (tmp_path / f"log{len(interruptions)}").read_text()
     print("interruptions (signal, exit code, newest checkpoint, metrics rows):", interruptions)
     expected = comparable(train(cfg(None, steps=500, env_kwargs={"fault": "none"})).metrics)
     assert comparable(read_csv(out / "metrics.csv")) == expected, interruptions
