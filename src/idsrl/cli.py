@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import tyro
 
@@ -139,33 +139,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         from idsrl.plot import PlotArgs, plot_curves
         from idsrl.sweep import SweepArgs, run_sweep
 
+        # Each subcommand: its typed arguments, and the function that runs them.
+        commands: dict[str, tuple[type, Callable[[Any], object]]] = {
+            "train": (TrainCommand, _train),
+            "evaluate": (EvaluateCommand, _evaluate),
+            "calibrate": (CalibrateArgs, run_calibrate),
+            "plot": (PlotArgs, plot_curves),
+            "sweep": (SweepArgs, run_sweep),
+            "bench": (BenchArgs, run_bench),
+        }
         chosen = tyro.extras.subcommand_cli_from_dict(
-            {
-                "train": TrainCommand,
-                "evaluate": EvaluateCommand,
-                "calibrate": CalibrateArgs,
-                "plot": PlotArgs,
-                "sweep": SweepArgs,
-                "bench": BenchArgs,
-            },
+            {name: kind for name, (kind, _) in commands.items()},
             args=args,
             prog="idsrl",
             description="Information-directed exploration for continuous-control RL.",
         )
-        if isinstance(chosen, EvaluateCommand):
-            return _evaluate(chosen)
-        if isinstance(chosen, CalibrateArgs):
-            run_calibrate(chosen)
-            return 0
-        if isinstance(chosen, PlotArgs):
-            plot_curves(chosen)
-            return 0
-        if isinstance(chosen, SweepArgs):
-            run_sweep(chosen)
-            return 0
-        if isinstance(chosen, BenchArgs):
-            run_bench(chosen)
-            return 0
+        for kind, run in commands.values():
+            if isinstance(chosen, kind):
+                code = run(chosen)
+                return code if isinstance(code, int) else 0
         raise AssertionError(f"unhandled command {chosen!r}")
     except TrainingInterrupted as exc:
         return _interrupted(exc)
