@@ -525,3 +525,14 @@ def test_run_dir_refusals_leave_the_existing_run_alone(
     afile.write_text("x")
     assert main(["train", *base, "--out", str(afile)]) == 2
     assert "not a directory" in capsys.readouterr().err
+
+
+def test_atomic_writes_get_the_usual_file_mode(tmp_path: Path) -> None:
+    from idsrl.io import atomic_write_bytes
+
+    path = tmp_path / "metrics.csv"
+    atomic_write_bytes(path, b"step\n")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask
+    assert path.read_bytes() == b"step\n"
