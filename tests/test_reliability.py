@@ -357,9 +357,9 @@ def test_sigkill_at_random_points_then_resume_is_exact(tmp_path: Path, seed: int
         interruptions.append((signum.name, code, _newest_step(out), len(rows)))
         if code is None:
             break  # the run finished first; what it wrote is checked all the same
-        if code == -signum and _newest_step(out) == 500:
-            # The signal landed after the loop had finished and its handler was gone: the
-            # run is complete, so this is the same as finishing first.
+        if code in (0, -signum) and _newest_step(out) == 500:
+            # The signal landed after the last step (exit 0: the loop was done) or after the
+            # handler was gone (killed by it): the run is complete, as if it finished first.
             proc = None
             break
         if signum == signal.SIGTERM:
