@@ -113,9 +113,12 @@ class ReplayBuffer:
         self.next_obs[i] = row[o + a + 1 : 2 * o + a + 1]
         self.terminated[i] = row[-2]
         self.truncated[i] = row[-1]
-        self.mask[i] = bootstrap_masks(
-            1, self.members, self.bootstrap_prob, self.generator, self.device
-        )[0]
+        if self.bootstrap_prob >= 1.0:
+            self.mask[i].fill_(1.0)  # every member trains on it: no draw, no allocation
+        else:
+            self.mask[i] = bootstrap_masks(
+                1, self.members, self.bootstrap_prob, self.generator, self.device
+            )[0]
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
