@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -121,3 +122,44 @@ def test_threads_config_sets_torch_threads() -> None:
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+class FakeSB3Timer:
+    """Stands in for SB3 (not installed in CI): a fixed rate, and a record of its blocks."""
+
+    def __init__(self, args: BenchArgs) -> None:
+        self.blocks: list[int] = []
+
+    def run(self, steps: int) -> float:
+        self.blocks.append(steps)
+        return 10.0
+
+    def row(self) -> dict[str, object]:
+        return {"algo": "sb3-sac", "steps_per_s": 10.0, "block_steps_per_s": [10.0]}
+
+
+def test_sac_and_sb3_alternate_in_rounds(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from idsrl import bench
+
+    monkeypatch.setattr(bench, "SB3Timer", FakeSB3Timer)
+    monkeypatch.setattr(bench, "sb3_available", lambda: True)
+    args = BenchArgs(algos=("sac",), env="Pendulum-v1", fill=20, warmup=0, steps=2, rounds=3,
+                     hidden_sizes=(8,), batch_size=8, device="cpu")  # fmt: skip
+    result = run_bench(args)
+    sac, peer = result["results"]["sac"], result["sb3_sac"]
+    assert sac["steps"] == 6 and len(sac["block_steps_per_s"]) == 3
+    ratios = [rate / 10.0 for rate in sac["block_steps_per_s"]]
+    assert peer["round_ratios"] == pytest.approx(ratios)
+    assert peer["idsrl_sac_ratio"] == pytest.approx(sorted(ratios)[1])  # the median of 3
+    assert "median of 3 alternating rounds" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("field", "value"), [("steps", 0), ("rounds", 0), ("fill", -1)])
+def test_bench_rejects_bad_counts(field: str, value: int) -> None:
+    from idsrl.errors import ConfigError
+
+    args = dataclasses.replace(BenchArgs(env="Pendulum-v1", sb3=False), **{field: value})  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=field):
+        run_bench(args)

@@ -100,9 +100,9 @@ def test_own_pool_target_is_min_over_own_subset(algo: str, per: int) -> None:
         mean, log_std = learner.actor(batch.next_obs)
         noise = torch.randn(mean.shape, generator=learner.generator)
         u = mean + log_std.exp() * noise
-        s = torch.randperm(per, generator=learner.generator)[:2].tolist()
-        if algo == "sac":
-            assert sorted(s) == [0, 1]  # twin-min: the subset is both critics
+        # A subset of all the member's critics is drawn only when it is a proper one; SAC's
+        # twin-min (and SUNRISE's) is the min over both critics.
+        s = torch.randperm(per, generator=learner.generator)[:2].tolist() if per > 2 else [0, 1]
         alpha = learner.log_alpha.exp()
         for i in range(n):
             for b in range(B):
@@ -259,3 +259,28 @@ def test_greedy_actions() -> None:
     with torch.no_grad():
         det = torch.tanh(sunrise.actor(obs.unsqueeze(0))[0][:, 0])
     assert torch.allclose(acting.greedy_action(sunrise, obs), det.mean(0))
+
+
+def test_replay_fields_round_trip_through_one_row() -> None:
+    buf = ReplayBuffer(8, OBS, ACT, 3, 0.5, CPU, 0)
+    obs, act, next_obs = np.arange(OBS) + 1.0, -np.arange(ACT) - 1.0, np.arange(OBS) + 10.0
+    buf.add(obs, act, 7.0, next_obs, terminated=True, truncated=False)
+    b = buf.sample(4)  # the only transition, four times
+    assert b.obs.tolist() == [obs.tolist()] * 4 and b.act.tolist() == [act.tolist()] * 4
+    assert b.next_obs.tolist() == [next_obs.tolist()] * 4
+    assert b.reward.tolist() == [7.0] * 4 and b.terminated.tolist() == [1.0] * 4
+    assert buf.truncated[0] == 0.0 and b.mask.shape == (3, 4)
+    assert b.mask[:, 0].tolist() == buf.mask[0].tolist() and buf.mask[0].sum() >= 1
+
+
+def test_replay_checkpoint_holds_only_the_filled_rows() -> None:
+    import io
+
+    buf = ReplayBuffer(100_000, OBS, ACT, 8, 1.0, CPU, 0)
+    for _ in range(10):
+        buf.add(np.zeros(OBS), np.zeros(ACT), 1.0, np.zeros(OBS), False, False)
+    data = io.BytesIO()
+    torch.save(buf.state_dict(), data)
+    # 10 rows of (2*3 + 2 + 3 + 8) floats, plus pickling overhead; the preallocated storage
+    # would be 100,000 rows (7.6 MB).
+    assert len(data.getvalue()) < 20_000

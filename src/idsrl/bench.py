@@ -30,6 +30,7 @@ from typing import Any
 import torch
 
 from idsrl.config import Algo, Config, resolve
+from idsrl.errors import ConfigError
 from idsrl.io import atomic_write_bytes
 
 # --- FLOP counting --------------------------------------------------------------------------
@@ -235,6 +236,9 @@ class BenchArgs:
     """torch intra-op threads for the whole benchmark (0: leave torch's default)."""
     compile: bool = False
     """Benchmark with the learner's torch.compile path (Config.compile)."""
+    rounds: int = 5
+    """idsrl SAC and Stable-Baselines3 SAC alternate this many blocks of ``steps`` steps each
+    (only when both run); the other algorithms run one block."""
     sb3: bool = True
     """Also time Stable-Baselines3 SAC on the same task and settings when it is installed."""
     json: Path | None = None
@@ -253,84 +257,160 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
     return resolve(dataclasses.replace(config, **changes))
 
 
+class AlgoTimer:
+    """A :class:`~idsrl.trainer.Trainer` for one algorithm, filled and warmed up, that times
+    blocks of training steps (:meth:`run`) and sums them; :meth:`row` is the result."""
+
+    def __init__(self, args: BenchArgs, algo: Algo, **changes: Any) -> None:
+        from idsrl.trainer import Trainer, env_dims
+
+        self.algo = algo
+        self.trainer = trainer = Trainer(bench_config(args, algo, **changes))
+        while trainer.step < trainer.config.learning_starts:
+            trainer.env_step()
+        for _ in range(args.warmup):
+            trainer.env_step()
+            trainer.learner.update(trainer.buffer)
+        obs_dim, act_dim = env_dims(trainer.env)
+        self.shapes = Shapes.of(trainer.config, obs_dim, act_dim)
+        width = max(args.hidden_sizes)
+        self.probe = MatmulProbe(self.shapes.critics, args.batch_size, width, trainer.device)
+        self.steps = self.critic_updates = 0
+        self.elapsed = self.env_time = self.update_time = 0.0
+        self.block_rates: list[float] = []
+
+    def run(self, steps: int) -> float:
+        """Time ``steps`` more training steps; returns their env-steps/s."""
+        trainer, learner, device = self.trainer, self.trainer.learner, self.trainer.device
+        block = 0.0
+        for _ in range(steps):
+            _sync(device)
+            tick = time.perf_counter()
+            trainer.env_step()
+            tock = time.perf_counter()
+            self.critic_updates += learner.update(trainer.buffer)
+            _sync(device)
+            done = time.perf_counter()
+            self.env_time += tock - tick
+            self.update_time += done - tock
+            block += done - tick
+            self.probe.sample()  # untimed: the matmul rate under the same load as this step
+        self.elapsed += block
+        self.steps += steps
+        self.block_rates.append(steps / block)
+        return steps / block
+
+    def row(self) -> dict[str, Any]:
+        shapes, steps = self.shapes, self.steps
+        utd = self.critic_updates / steps
+        flops = env_step_flops(shapes, utd)
+        rate = self.probe.rate
+        steps_per_s = steps / self.elapsed
+        achieved = flops * steps_per_s
+        return {
+            "algo": self.algo,
+            "steps_per_s": steps_per_s,
+            "steps": steps,
+            "block_steps_per_s": self.block_rates,
+            "utd": utd,
+            "flops_per_step": flops,
+            "critic_update_flops": critic_update_flops(shapes),
+            "actor_update_flops": actor_update_flops(shapes),
+            "acting_flops": acting_flops(shapes),
+            "achieved_gflops": achieved / 1e9,
+            "matmul_gflops": rate / 1e9,
+            "fraction_of_matmul": achieved / rate,
+            "env_and_acting_s_per_step": self.env_time / steps,
+            "update_s_per_step": self.update_time / steps,
+        }
+
+
 def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
     """Time ``args.steps`` training steps of ``algo``; returns one result row."""
-    from idsrl.trainer import Trainer, env_dims
+    timer = AlgoTimer(args, algo, **changes)
+    timer.run(args.steps)
+    return timer.row()
 
-    trainer = Trainer(bench_config(args, algo, **changes))
-    config, learner = trainer.config, trainer.learner
-    while trainer.step < config.learning_starts:
-        trainer.env_step()
-    for _ in range(args.warmup):
-        trainer.env_step()
-        learner.update(trainer.buffer)
-    device = trainer.device
-    obs_dim, act_dim = env_dims(trainer.env)
-    shapes = Shapes.of(config, obs_dim, act_dim)
-    probe = MatmulProbe(shapes.critics, args.batch_size, max(args.hidden_sizes), device)
-    critic_updates = 0
-    elapsed = env_time = update_time = 0.0
-    for _ in range(args.steps):
-        _sync(device)
-        tick = time.perf_counter()
-        trainer.env_step()
-        tock = time.perf_counter()
-        critic_updates += learner.update(trainer.buffer)
-        _sync(device)
-        done = time.perf_counter()
-        env_time += tock - tick
-        update_time += done - tock
-        elapsed += done - tick
-        probe.sample()  # untimed: the matmul rate under the same load as this step
-    utd = critic_updates / args.steps
-    flops = env_step_flops(shapes, utd)
-    rate = probe.rate
-    steps_per_s = args.steps / elapsed
-    achieved = flops * steps_per_s
-    return {
-        "algo": algo,
-        "steps_per_s": steps_per_s,
-        "utd": utd,
-        "flops_per_step": flops,
-        "critic_update_flops": critic_update_flops(shapes),
-        "actor_update_flops": actor_update_flops(shapes),
-        "acting_flops": acting_flops(shapes),
-        "achieved_gflops": achieved / 1e9,
-        "matmul_gflops": rate / 1e9,
-        "fraction_of_matmul": achieved / rate,
-        "env_and_acting_s_per_step": env_time / args.steps,
-        "update_s_per_step": update_time / args.steps,
-    }
+
+class SB3Timer:
+    """Stable-Baselines3 SAC on the same task and settings, timed in blocks like
+    :class:`AlgoTimer`.
+
+    Same widths, batch, buffer, learning rate, gamma, tau, one gradient step per env step;
+    the fill runs SB3's own uniform-random warm-up, then ``warmup`` untimed training steps.
+    """
+
+    def __init__(self, args: BenchArgs) -> None:
+        from stable_baselines3 import SAC
+
+        from idsrl.trainer import build_env, resolve_device
+
+        config = bench_config(args, "sac")
+        self.device = resolve_device(args.device)
+        self.model = SAC(
+            "MlpPolicy", build_env(config), learning_rate=config.actor_lr,
+            buffer_size=config.buffer_size, learning_starts=args.fill,
+            batch_size=args.batch_size, tau=config.tau, gamma=config.gamma, train_freq=1,
+            gradient_steps=1, policy_kwargs={"net_arch": list(args.hidden_sizes)},
+            seed=args.seed, device=self.device, verbose=0,
+        )  # fmt: skip
+        self.model.learn(total_timesteps=args.fill + args.warmup)
+        self.steps = 0
+        self.elapsed = 0.0
+        self.block_rates: list[float] = []
+
+    def run(self, steps: int) -> float:
+        _sync(self.device)
+        start = time.perf_counter()
+        self.model.learn(total_timesteps=steps, reset_num_timesteps=False)
+        _sync(self.device)
+        block = time.perf_counter() - start
+        self.elapsed += block
+        self.steps += steps
+        self.block_rates.append(steps / block)
+        return steps / block
+
+    def row(self) -> dict[str, Any]:
+        return {
+            "algo": "sb3-sac",
+            "steps_per_s": self.steps / self.elapsed,
+            "steps": self.steps,
+            "block_steps_per_s": self.block_rates,
+        }
+
+
+def sb3_available() -> bool:
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def bench_sb3(args: BenchArgs) -> dict[str, Any] | None:
-    """Stable-Baselines3 SAC on the same task and settings, or None when not installed.
-
-    Same widths, batch, buffer, learning rate, gamma, tau, one gradient step per env step;
-    the fill runs SB3's own uniform-random warm-up. Timed like :func:`bench_algo`: the
-    ``steps`` training steps after ``fill + warmup``.
-    """
-    try:
-        from stable_baselines3 import SAC
-    except ImportError:
+    """Stable-Baselines3 SAC timed over ``args.steps`` steps, or None when not installed."""
+    if not sb3_available():
         return None
-    from idsrl.trainer import build_env, resolve_device
+    timer = SB3Timer(args)
+    timer.run(args.steps)
+    return timer.row()
 
-    config = bench_config(args, "sac")
-    device = resolve_device(args.device)
-    model = SAC(
-        "MlpPolicy", build_env(config), learning_rate=config.actor_lr,
-        buffer_size=config.buffer_size, learning_starts=args.fill, batch_size=args.batch_size,
-        tau=config.tau, gamma=config.gamma, train_freq=1, gradient_steps=1,
-        policy_kwargs={"net_arch": list(args.hidden_sizes)}, seed=args.seed, device=device,
-        verbose=0,
-    )  # fmt: skip
-    model.learn(total_timesteps=args.fill + args.warmup)
-    _sync(device)
-    start = time.perf_counter()
-    model.learn(total_timesteps=args.steps, reset_num_timesteps=False)
-    _sync(device)
-    return {"algo": "sb3-sac", "steps_per_s": args.steps / (time.perf_counter() - start)}
+
+def paired_sac_sb3(args: BenchArgs) -> tuple[dict[str, Any], dict[str, Any]]:
+    """idsrl SAC and SB3 SAC in ``args.rounds`` alternating blocks of ``args.steps`` steps.
+
+    Alternating the two in one process puts them under the same machine load block by
+    block; the ratio is the median of the per-round ratios (a shared machine's load moves
+    by tens of percent within seconds, which a single block of each would inherit).
+    """
+    ours, theirs = AlgoTimer(args, "sac"), SB3Timer(args)
+    ratios = []
+    for _ in range(args.rounds):
+        ratios.append(ours.run(args.steps) / theirs.run(args.steps))
+    peer = theirs.row()
+    peer["round_ratios"] = ratios
+    peer["idsrl_sac_ratio"] = statistics.median(ratios)
+    return ours.row(), peer
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -355,14 +435,25 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def run_bench(args: BenchArgs) -> dict[str, Any]:
     """Benchmark every algorithm of ``args``; prints the table, writes JSON, returns it."""
+    for name in ("steps", "rounds"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"bench --{name} must be at least 1, got {getattr(args, name)}")
+    for name in ("fill", "warmup", "threads"):
+        if getattr(args, name) < 0:
+            raise ConfigError(f"bench --{name} must be >= 0, got {getattr(args, name)}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    rows = [bench_algo(args, algo) for algo in args.algos]
-    peer = bench_sb3(args) if args.sb3 else None
-    if peer is not None:
-        sac = next((r for r in rows if r["algo"] == "sac"), None)
-        if sac is not None:
-            peer["idsrl_sac_ratio"] = sac["steps_per_s"] / peer["steps_per_s"]
+    paired = args.sb3 and "sac" in args.algos and sb3_available()
+    rows: list[dict[str, Any]] = []
+    peer: dict[str, Any] | None = None
+    for algo in args.algos:
+        if algo == "sac" and paired:
+            sac, peer = paired_sac_sb3(args)
+            rows.append(sac)
+        else:
+            rows.append(bench_algo(args, algo))
+    if args.sb3 and not paired:
+        peer = bench_sb3(args)
     settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
     settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes))
     result = {
@@ -374,7 +465,12 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
     }
     print(format_table(rows + ([peer] if peer is not None else [])))
     if peer is not None and "idsrl_sac_ratio" in peer:
-        print(f"idsrl sac / Stable-Baselines3 SAC steps/s: {peer['idsrl_sac_ratio']:.2f}")
+        r = peer["round_ratios"]
+        print(
+            f"idsrl sac / Stable-Baselines3 SAC steps/s: {peer['idsrl_sac_ratio']:.2f} "
+            f"(median of {len(r)} alternating rounds of {args.steps} steps; "
+            f"min {min(r):.2f}, max {max(r):.2f})"
+        )
     if args.json is not None:
         atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
     return result

@@ -59,16 +59,24 @@ class ReplayBuffer:
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
 
-        def zeros(*shape: int) -> Tensor:
-            return torch.zeros(capacity, *shape, dtype=torch.float32, device=device)
-
-        self.obs = zeros(obs_dim)
-        self.act = zeros(act_dim)
-        self.reward = zeros()
-        self.next_obs = zeros(obs_dim)
-        self.terminated = zeros()
-        self.truncated = zeros()
-        self.mask = zeros(members)
+        # One row per transition, [obs | act | reward | next_obs | terminated | truncated |
+        # masks]: a minibatch is one gather of rows instead of seven, and obs and act are
+        # adjacent, as the critic's input is. The fields are column views of it.
+        widths = {"obs": obs_dim, "act": act_dim, "reward": 1, "next_obs": obs_dim,
+                  "terminated": 1, "truncated": 1, "mask": members}  # fmt: skip
+        self.storage = torch.zeros(capacity, sum(widths.values()), device=device)
+        self._columns: dict[str, slice] = {}
+        start = 0
+        for name, width in widths.items():
+            self._columns[name] = slice(start, start + width)
+            start += width
+        self.obs = self.storage[:, self._columns["obs"]]
+        self.act = self.storage[:, self._columns["act"]]
+        self.reward = self.storage[:, self._columns["reward"].start]
+        self.next_obs = self.storage[:, self._columns["next_obs"]]
+        self.terminated = self.storage[:, self._columns["terminated"].start]
+        self.truncated = self.storage[:, self._columns["truncated"].start]
+        self.mask = self.storage[:, self._columns["mask"]]
         self.ptr = 0
         self.size = 0
 
@@ -77,7 +85,7 @@ class ReplayBuffer:
 
     def nbytes(self) -> int:
         """Bytes held by the preallocated storage."""
-        return sum(t.numel() * t.element_size() for t in self._tensors().values())
+        return self.storage.numel() * self.storage.element_size()
 
     def _tensors(self) -> dict[str, Tensor]:
         return {
@@ -101,18 +109,13 @@ class ReplayBuffer:
     ) -> None:
         """Store one transition (``act`` in the normalised ``[-1, 1]`` space)."""
         i = self.ptr
-        row = torch.as_tensor(
-            np.concatenate(
-                [obs, act, [reward], next_obs, [float(terminated), float(truncated)]]
-            ).astype(np.float32)
-        ).to(self.device, non_blocking=True)
-        o, a = self.obs.shape[1], self.act.shape[1]
-        self.obs[i] = row[:o]
-        self.act[i] = row[o : o + a]
-        self.reward[i] = row[o + a]
-        self.next_obs[i] = row[o + a + 1 : 2 * o + a + 1]
-        self.terminated[i] = row[-2]
-        self.truncated[i] = row[-1]
+        cols = self._columns
+        row = np.concatenate(
+            [obs, act, [reward], next_obs, [float(terminated), float(truncated)]]
+        ).astype(np.float32)
+        self.storage[i, : cols["truncated"].stop] = torch.as_tensor(row).to(
+            self.device, non_blocking=True
+        )
         if self.bootstrap_prob >= 1.0:
             self.mask[i].fill_(1.0)  # every member trains on it: no draw, no allocation
         else:
@@ -125,18 +128,25 @@ class ReplayBuffer:
     def sample(self, batch_size: int) -> Batch:
         """One uniform minibatch, shared by all members (their masks differ)."""
         idx = torch.randint(self.size, (batch_size,), generator=self.generator, device=self.device)
+        rows = self.storage[idx]
+        cols = self._columns
         return Batch(
-            obs=self.obs[idx],
-            act=self.act[idx],
-            reward=self.reward[idx],
-            next_obs=self.next_obs[idx],
-            terminated=self.terminated[idx],
-            mask=self.mask[idx].T,
+            obs=rows[:, cols["obs"]],
+            act=rows[:, cols["act"]],
+            reward=rows[:, cols["reward"].start],
+            next_obs=rows[:, cols["next_obs"]],
+            terminated=rows[:, cols["terminated"].start],
+            mask=rows[:, cols["mask"]].T,
         )
 
     def state_dict(self) -> dict[str, Any]:
         """The stored transitions (only the filled part), pointer and sampling RNG."""
-        tensors = {k: v[: self.size].cpu() for k, v in self._tensors().items()}
+        # clone: a compact copy of the filled rows. A view would make torch.save write the
+        # whole preallocated storage.
+        tensors = {
+            k: v[: self.size].clone(memory_format=torch.contiguous_format).cpu()
+            for k, v in self._tensors().items()
+        }
         return {
             "tensors": tensors,
             "ptr": self.ptr,

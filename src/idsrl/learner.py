@@ -101,7 +101,15 @@ class EnsembleLearner:
         log_pi = fm.squashed_gaussian_log_prob(pre_tanh, mean, log_std)
         return torch.tanh(pre_tanh), pre_tanh, log_pi, mean, log_std
 
-    def _subset(self, size: int) -> Tensor:
+    def _subset(self, size: int) -> Tensor | None:
+        """A random ``target_subset`` of ``range(size)``, or None when that is all of it.
+
+        The min over the subset does not depend on its order, so a subset of everything is
+        the whole pool (SAC's twin-min, SUNRISE): no draw, and no gather of target weights.
+        """
+        assert self.config.target_subset is not None
+        if self.config.target_subset >= size:
+            return None
         return torch.randperm(size, generator=self.generator, device=self.device)[
             : self.config.target_subset
         ]
@@ -118,12 +126,12 @@ class EnsembleLearner:
         batch_size = batch.reward.shape[0]
         if c.target_pool == "ensemble":
             subset = self._subset(self.num_critics)  # critic ids, shared by all members i
-            m = subset.shape[0]
+            m = self.num_critics if subset is None else subset.shape[0]
             flat_a = next_a.reshape(1, self.n * batch_size, self.act_dim).expand(m, -1, -1)
             flat_obs = batch.next_obs.repeat(self.n, 1).unsqueeze(0)
             next_q = self._target_fn(flat_obs, flat_a, index=subset).view(m, self.n, -1)
             if c.entropy_term == "member":
-                j = self.critic_member[subset]
+                j = self.critic_member if subset is None else self.critic_member[subset]
                 log_pi_j = fm.squashed_gaussian_log_prob(
                     pre_tanh.unsqueeze(0), mean[j].unsqueeze(1), log_std[j].unsqueeze(1)
                 )  # [M, N, B]: log pi_j(a'_i | s')
@@ -132,8 +140,11 @@ class EnsembleLearner:
                 entropy = own_entropy
         else:
             s = self._subset(self.per)  # positions within each member's own critics
-            m = s.shape[0]
-            index = (torch.arange(self.n, device=self.device).unsqueeze(1) * self.per + s).flatten()
+            m = self.per if s is None else s.shape[0]
+            index = None
+            if s is not None:
+                members = torch.arange(self.n, device=self.device).unsqueeze(1)
+                index = (members * self.per + s).flatten()
             own_a = next_a.unsqueeze(1).expand(-1, m, -1, -1).reshape(self.n * m, -1, self.act_dim)
             next_q = self._target_fn(batch.next_obs, own_a, index=index)
             next_q = next_q.view(self.n, m, -1).transpose(0, 1)  # [M, N, B]
@@ -158,7 +169,9 @@ class EnsembleLearner:
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
-        polyak_update(self.target_critic, self.critic, c.tau)
+        polyak_update(
+            self.target_critic.net.flat_parameters(), self.critic.net.flat_parameters(), c.tau
+        )
         v = fm.target_variance(y)
         with torch.no_grad():
             s = self.stats
@@ -176,7 +189,7 @@ class EnsembleLearner:
         c = self.config
         assert c.loss_normalization is not None
         a, _, log_pi, _, _ = self.sample_actions(batch.obs)
-        frozen = [p.detach() for p in self.critic.parameters()]
+        frozen = self.critic.net.frozen_parameters()
         if c.actor_q == "own":
             own_a = a.unsqueeze(1).expand(-1, self.per, -1, -1).reshape(self.num_critics, -1,
                                                                         self.act_dim)  # fmt: skip
@@ -192,14 +205,15 @@ class EnsembleLearner:
             )
         alpha = self.log_alpha.detach().exp()
         loss = fm.actor_loss(log_pi, q, alpha, batch.mask, c.loss_normalization)
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_opt.step()
         a_loss = fm.temperature_loss(
             self.log_alpha, log_pi.detach(), self.target_entropy, batch.mask, c.loss_normalization
         )
+        # One backward pass for both: the actor loss holds alpha constant and the temperature
+        # loss log_pi, so each loss's gradient reaches only its own parameters.
+        self.actor_opt.zero_grad(set_to_none=True)
         self.alpha_opt.zero_grad(set_to_none=True)
-        a_loss.backward()
+        (loss + a_loss).backward()
+        self.actor_opt.step()
         self.alpha_opt.step()
         self.stats.actor_loss += loss.detach()
         self.stats.alpha_loss += a_loss.detach()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -41,6 +42,28 @@ class EnsembleMLP(nn.Module):
             b = (torch.rand(members, 1, fan_out, generator=generator) * 2 - 1) * bound
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
+        self._flat: tuple[Tensor, ...] | None = None
+        self._frozen: tuple[Tensor, ...] | None = None
+
+    def flat_parameters(self) -> tuple[Tensor, ...]:
+        """All weights, then all biases (the order of :meth:`parameters`), cached.
+
+        ``list(self.parameters())`` walks the module tree, ~10 us per call, several times per
+        update; the cache is dropped whenever the module is moved or cast (``_apply``).
+        """
+        if self._flat is None:
+            self._flat = tuple(self.parameters())
+        return self._flat
+
+    def frozen_parameters(self) -> tuple[Tensor, ...]:
+        """Detached views of :meth:`flat_parameters` (same storage, so always current)."""
+        if self._frozen is None:
+            self._frozen = tuple(p.detach() for p in self.flat_parameters())
+        return self._frozen
+
+    def _apply(self, fn: Any, recurse: bool = True) -> Any:
+        self._flat = self._frozen = None
+        return super()._apply(fn, recurse)
 
     def forward(
         self,
@@ -48,8 +71,7 @@ class EnsembleMLP(nn.Module):
         index: Tensor | None = None,
         params: Sequence[Tensor] | None = None,
     ) -> Tensor:
-        # parameters() yields all weights, then all biases (registration order).
-        tensors = list(self.parameters()) if params is None else list(params)
+        tensors = self.flat_parameters() if params is None else params
         layers = len(self.weights)
         weights, biases = tensors[:layers], tensors[layers:]
         members = self.members if index is None else index.shape[0]
@@ -121,6 +143,6 @@ class EnsembleCritic(nn.Module):
 
 
 @torch.no_grad()
-def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+def polyak_update(target: Sequence[Tensor], online: Sequence[Tensor], tau: float) -> None:
     """``target <- (1 - tau) target + tau online``, fused over all tensors."""
-    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+    torch._foreach_lerp_(list(target), list(online), tau)
