@@ -80,11 +80,10 @@ class EnsembleMLP(nn.Module):
         for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
             if index is not None:
                 w, b = w[index], b[index]
-            # bmm, then the bias and the ReLU in place on its fresh output: one buffer per
-            # layer instead of baddbmm's copy of the broadcast bias plus a ReLU output
-            # (3-6% faster per update on CPU, docs/performance.md). Autograd-safe: bmm's
-            # backward needs its inputs, not its output, and ReLU's needs only its output.
-            x = torch.bmm(x, w).add_(b)
+            # baddbmm (the bias enters the matmul's output pass), then the ReLU in place on
+            # its fresh output: one buffer per layer (docs/performance.md). Autograd-safe:
+            # baddbmm's backward needs its inputs, not its output, and ReLU's only its output.
+            x = torch.baddbmm(b, x, w)
             if layer < layers - 1:
                 x = x.relu_()
         return x
