@@ -33,3 +33,50 @@ def test_compiled_updates_match_eager() -> None:
     e, c = eager.peek_stats(), compiled.peek_stats()
     for name in ("critic_loss", "actor_loss", "target_var", "q_mean"):
         assert abs(e[name] - c[name]) <= 1e-4 * (1 + abs(e[name])), name
+
+
+def _bf16_pair() -> tuple[EnsembleLearner, EnsembleLearner]:
+    def learner(dtype: str) -> EnsembleLearner:
+        config = Config(algo="ids", num_members=2, hidden_sizes=(32, 32), batch_size=16,
+                        learning_starts=0, steps=10, buffer_size=16, matmul_dtype=dtype)  # type: ignore[arg-type]  # fmt: skip
+        return EnsembleLearner(resolve(config), 3, 2, torch.device("cpu"))
+
+    return learner("float32"), learner("bfloat16")
+
+
+def test_bfloat16_runs_only_the_hidden_matmul_in_bfloat16() -> None:
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    seen: list[tuple[str, torch.dtype]] = []
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
+            if func.__name__.startswith(("bmm", "baddbmm")):
+                seen.append((func.__name__, args[1].dtype))
+            return func(*args, **(kwargs or {}))
+
+    _, low = _bf16_pair()
+    with Record():
+        q = low.critic(torch.randn(4, 3), torch.rand(2, 4, 2))
+    assert q.dtype == torch.float32
+    # three layers: 3+2 -> 32 (float32), 32 -> 32 (bfloat16), 32 -> 1 (float32)
+    assert [d for _, d in seen] == [torch.float32, torch.bfloat16, torch.float32]
+
+
+def test_bfloat16_matches_float32_to_bfloat16_rounding() -> None:
+    full, low = _bf16_pair()  # same seed: identical float32 weights
+    for a, b in zip(full.critic.parameters(), low.critic.parameters(), strict=True):
+        assert torch.equal(a, b)
+    g = torch.Generator().manual_seed(0)
+    obs, act = torch.randn(16, 3, generator=g), torch.rand(2, 16, 2, generator=g) * 2 - 1
+    q_full, q_low = full.critic(obs, act), low.critic(obs, act)
+    assert not torch.equal(q_full, q_low)  # bfloat16 really ran
+    torch.testing.assert_close(q_low, q_full, rtol=2e-2, atol=2e-2)
+    # The gradients of a loss agree in direction (bfloat16 keeps ~3 significant digits).
+    for lrn in (full, low):
+        lrn.critic.zero_grad()
+        lrn.critic(obs, act).pow(2).mean().backward()
+    for a, b in zip(full.critic.parameters(), low.critic.parameters(), strict=True):
+        assert a.grad is not None and b.grad is not None and b.grad.dtype == torch.float32
+        cos = torch.nn.functional.cosine_similarity(a.grad.flatten(), b.grad.flatten(), dim=0)
+        assert cos > 0.99

@@ -102,3 +102,18 @@ def test_different_seeds_differ(tmp_path: Path) -> None:
     a = train(tiny("sac", None, seed=1))
     b = train(tiny("sac", None, seed=2))
     assert comparable(a.metrics) != comparable(b.metrics)
+
+
+def test_bfloat16_training_reaches_updates_and_resumes_exactly(tmp_path: Path) -> None:
+    # Two hidden layers, so there is a hidden-to-hidden matmul to run in bfloat16.
+    config = tiny("ids", tmp_path / "full", hidden_sizes=(16, 16), matmul_dtype="bfloat16")
+    full = train(config)
+    assert sum(r["actor_updates"] for r in full.metrics) == STEPS - STARTS + 1
+    for row in full.metrics:
+        assert math.isfinite(row["critic_loss"]) and math.isfinite(row["eval_return_mean"])
+    out = tmp_path / "resumed"
+    changes = dict(hidden_sizes=(16, 16), matmul_dtype="bfloat16")
+    train(tiny("ids", out, steps=250, eval_every=150, **changes))
+    resumed = train(resume_config(out, steps=STEPS, eval_every=150), resume=True)
+    rows = [r for r in comparable(resumed.metrics) if r["step"] != 250]
+    assert rows == comparable(full.metrics)

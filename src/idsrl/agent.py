@@ -29,7 +29,17 @@ from idsrl.trainer import (
 
 # Fields a resumed run may change; any other difference would make it a different run.
 RESUMABLE_CHANGES = frozenset(
-    {"steps", "progress", "tensorboard", "device", "out", "checkpoint_every", "compile", "threads"}
+    {
+        "steps",
+        "progress",
+        "tensorboard",
+        "device",
+        "out",
+        "checkpoint_every",
+        "compile",
+        "threads",
+        "matmul_dtype",
+    }
 )
 
 

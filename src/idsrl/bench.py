@@ -25,7 +25,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 
@@ -175,10 +175,17 @@ class MatmulProbe:
     machine the rate and the training loop see the same load.
     """
 
-    def __init__(self, members: int, rows: int, width: int, device: torch.device) -> None:
+    def __init__(
+        self,
+        members: int,
+        rows: int,
+        width: int,
+        device: torch.device,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
         g = torch.Generator(device=device).manual_seed(0)
-        self.x = torch.randn(members, rows, width, generator=g, device=device)
-        self.w = torch.randn(members, width, width, generator=g, device=device)
+        self.x = torch.randn(members, rows, width, generator=g, device=device).to(dtype)
+        self.w = torch.randn(members, width, width, generator=g, device=device).to(dtype)
         self.flops = 2.0 * members * rows * width * width
         self.device = device
         self.times: list[float] = []
@@ -236,6 +243,9 @@ class BenchArgs:
     """torch intra-op threads for the whole benchmark (0: leave torch's default)."""
     compile: bool = False
     """Benchmark with the learner's torch.compile path (Config.compile)."""
+    matmul_dtype: Literal["float32", "bfloat16"] = "float32"
+    """Precision of the hidden-to-hidden matmuls (Config.matmul_dtype); the matmul rate is
+    then measured in that precision too."""
     rounds: int = 5
     """idsrl SAC and Stable-Baselines3 SAC alternate this many blocks of ``steps`` steps each
     (only when both run); the other algorithms run one block."""
@@ -253,6 +263,7 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
         hidden_sizes=args.hidden_sizes, batch_size=args.batch_size, learning_starts=args.fill,
         steps=total + 1, buffer_size=max(total, args.batch_size), progress=False,
         tensorboard=False, compile=args.compile, threads=args.threads,
+        matmul_dtype=args.matmul_dtype,
     )  # fmt: skip
     return resolve(dataclasses.replace(config, **changes))
 
@@ -274,7 +285,8 @@ class AlgoTimer:
         obs_dim, act_dim = env_dims(trainer.env)
         self.shapes = Shapes.of(trainer.config, obs_dim, act_dim)
         width = max(args.hidden_sizes)
-        self.probe = MatmulProbe(self.shapes.critics, args.batch_size, width, trainer.device)
+        dtype = getattr(torch, trainer.config.matmul_dtype)
+        self.probe = MatmulProbe(self.shapes.critics, args.batch_size, width, trainer.device, dtype)
         self.steps = self.critic_updates = 0
         self.elapsed = self.env_time = self.update_time = 0.0
         self.block_rates: list[float] = []
@@ -470,6 +482,11 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
             f"idsrl sac / Stable-Baselines3 SAC steps/s: {peer['idsrl_sac_ratio']:.2f} "
             f"(median of {len(r)} alternating rounds of {args.steps} steps; "
             f"min {min(r):.2f}, max {max(r):.2f})"
+            + (
+                "; idsrl's hidden matmuls in bfloat16, SB3 in float32"
+                if args.matmul_dtype != "float32"
+                else ""
+            )
         )
     if args.json is not None:
         atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())

@@ -86,6 +86,13 @@ class Config:
     threads: int = 0
     """torch intra-op CPU threads (torch.set_num_threads) for the run; 0 leaves torch's
     default. On a CPU shared with other jobs, 1 is much faster (docs/performance.md)."""
+    matmul_dtype: Literal["float32", "bfloat16"] = "float32"
+    """Precision of the matrix products between hidden layers, where nearly all the FLOPs are.
+    'bfloat16' keeps the weights, gradients' accumulation, optimizer, first and output layers
+    in float32 and runs only the hidden-to-hidden layers in bfloat16 (float32 accumulation):
+    ~4x faster matmuls on CPUs with AMX (Intel Sapphire Rapids and later) and on GPUs with
+    bf16 tensor cores, slower on CPUs without bf16 units. Results differ from float32 at
+    bfloat16 rounding (~3 significant digits); docs/performance.md."""
 
     # --- ensemble (SPEC §1) -------------------------------------------------------------
     num_members: int | None = None

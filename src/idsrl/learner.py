@@ -61,9 +61,11 @@ class EnsembleLearner:
         )
         init = torch.Generator().manual_seed(config.seed)
         hidden = config.hidden_sizes
-        self.actor = EnsembleActor(self.n, obs_dim, act_dim, hidden, init).to(device)
-        self.critic = EnsembleCritic(self.num_critics, obs_dim, act_dim, hidden, init).to(device)
-        self.target_critic = EnsembleCritic(self.num_critics, obs_dim, act_dim, hidden).to(device)
+        low: torch.dtype = getattr(torch, config.matmul_dtype)
+        e = self.num_critics
+        self.actor = EnsembleActor(self.n, obs_dim, act_dim, hidden, init, low).to(device)
+        self.critic = EnsembleCritic(e, obs_dim, act_dim, hidden, init, low).to(device)
+        self.target_critic = EnsembleCritic(e, obs_dim, act_dim, hidden, None, low).to(device)
         self.target_critic.load_state_dict(self.critic.state_dict())
         self.target_critic.requires_grad_(False)
         self.log_alpha = torch.full(

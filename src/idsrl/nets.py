@@ -20,6 +20,9 @@ class EnsembleMLP(nn.Module):
     returns ``[E, B, out]``. ``index`` selects a subset of the members (the weights are
     gathered, so only the chosen members are computed); ``params`` substitutes parameter
     tensors (e.g. detached ones, so an actor loss does not train the critic).
+    ``matmul_dtype`` is the precision of the hidden-to-hidden layers (``Config.matmul_dtype``):
+    their inputs, weights and biases are cast to it and their outputs cast back to float32
+    before the output layer. The first and the output layer stay float32.
     """
 
     def __init__(
@@ -29,9 +32,11 @@ class EnsembleMLP(nn.Module):
         out_dim: int,
         hidden: Sequence[int],
         generator: torch.Generator | None = None,
+        matmul_dtype: torch.dtype = torch.float32,
     ) -> None:
         super().__init__()
         self.members = members
+        self.matmul_dtype = matmul_dtype
         sizes = [in_dim, *hidden, out_dim]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -77,9 +82,15 @@ class EnsembleMLP(nn.Module):
         members = self.members if index is None else index.shape[0]
         if x.shape[0] != members:
             x = x.expand(members, *x.shape[1:])
+        low = self.matmul_dtype
         for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
             if index is not None:
                 w, b = w[index], b[index]
+            if low != w.dtype and 0 < layer < layers - 1:
+                # Autograd casts the gradients back, so the float32 weights train as usual.
+                x, w, b = x.to(low), w.to(low), b.to(low)
+            elif x.dtype != w.dtype:
+                x = x.to(w.dtype)
             # baddbmm (the bias enters the matmul's output pass), then the ReLU in place on
             # its fresh output: one buffer per layer (docs/performance.md). Autograd-safe:
             # baddbmm's backward needs its inputs, not its output, and ReLU's only its output.
@@ -99,10 +110,11 @@ class EnsembleActor(nn.Module):
         act_dim: int,
         hidden: Sequence[int],
         generator: torch.Generator | None = None,
+        matmul_dtype: torch.dtype = torch.float32,
     ) -> None:
         super().__init__()
         self.act_dim = act_dim
-        self.net = EnsembleMLP(members, obs_dim, 2 * act_dim, hidden, generator)
+        self.net = EnsembleMLP(members, obs_dim, 2 * act_dim, hidden, generator, matmul_dtype)
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``obs`` ``[B, obs]`` or ``[N, B, obs]`` -> ``(mean, log_std)``, each ``[N, B, A]``."""
@@ -123,9 +135,10 @@ class EnsembleCritic(nn.Module):
         act_dim: int,
         hidden: Sequence[int],
         generator: torch.Generator | None = None,
+        matmul_dtype: torch.dtype = torch.float32,
     ) -> None:
         super().__init__()
-        self.net = EnsembleMLP(critics, obs_dim + act_dim, 1, hidden, generator)
+        self.net = EnsembleMLP(critics, obs_dim + act_dim, 1, hidden, generator, matmul_dtype)
 
     def forward(
         self,
