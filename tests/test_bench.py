@@ -163,3 +163,22 @@ def test_bench_rejects_bad_counts(field: str, value: int) -> None:
     args = dataclasses.replace(BenchArgs(env="Pendulum-v1", sb3=False), **{field: value})  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=field):
         run_bench(args)
+
+
+def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) -> None:
+    from idsrl.trainer import SharedCPUWarning, warn_if_cpu_shared
+
+    config = resolve(Config(env="Pendulum-v1"))
+    cpu = torch.device("cpu")
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    monkeypatch.setattr("os.getloadavg", lambda: (3.6, 3.0, 2.0))
+    with pytest.warns(SharedCPUWarning, match="--threads 1"):
+        warn_if_cpu_shared(config, cpu)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_if_cpu_shared(dataclasses.replace(config, threads=1), cpu)  # asked for threads
+        monkeypatch.setattr("os.getloadavg", lambda: (0.4, 0.5, 0.5))
+        warn_if_cpu_shared(config, cpu)  # a quiet machine

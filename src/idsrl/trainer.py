@@ -14,6 +14,7 @@ import shlex
 import signal
 import threading
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -80,6 +81,33 @@ def estimated_bytes(config: Config, obs_dim: int, act_dim: int) -> int:
     critic = critics * _mlp_params([obs_dim + act_dim, *hidden, 1])
     activations = c.batch_size * sum(hidden) * (n + 2 * critics)
     return 4 * (replay + 4 * actor + 5 * critic + activations)
+
+
+class SharedCPUWarning(RuntimeWarning):
+    """Other processes keep the CPU busy while torch would use several threads."""
+
+
+def warn_if_cpu_shared(config: Config, device: torch.device) -> None:
+    """Warn when other jobs already load the CPU and torch will use several threads.
+
+    Several torch threads on cores that other processes also use wait at every parallel
+    op's barrier for a descheduled thread: on the 2-core VM of docs/performance.md an IDS
+    run beside one other run went ~10x slower than alone. The 1-minute load average is read
+    before this run adds to it.
+    """
+    if device.type != "cpu" or config.threads > 0 or not hasattr(os, "getloadavg"):
+        return
+    threads, cores = torch.get_num_threads(), os.cpu_count() or 1
+    load = os.getloadavg()[0]
+    if threads > 1 and load > cores - 0.5:
+        warnings.warn(
+            f"the CPU is already busy (1-minute load {load:.1f} on {cores} cores) and torch "
+            f"will use {threads} threads, which then wait on each other and can run many "
+            f"times slower; pass --threads 1 (Config.threads) when sharing the machine "
+            f"(docs/performance.md)",
+            SharedCPUWarning,
+            stacklevel=3,
+        )
 
 
 def _check_memory(config: Config, obs_dim: int, act_dim: int, device: torch.device) -> None:
@@ -191,6 +219,7 @@ class Trainer:
         self.device = resolve_device(config.device)
         if config.threads > 0:
             torch.set_num_threads(config.threads)
+        warn_if_cpu_shared(config, self.device)
         self.run_dir = None if config.out is None else Path(config.out)
         self.env = build_env(config)
         self.eval_env = build_env(config)
