@@ -281,7 +281,7 @@ class AlgoTimer:
             trainer.env_step()
         for _ in range(args.warmup):
             trainer.env_step()
-            trainer.learner.update(trainer.buffer)
+            trainer.update()
         obs_dim, act_dim = env_dims(trainer.env)
         self.shapes = Shapes.of(trainer.config, obs_dim, act_dim)
         width = max(args.hidden_sizes)
@@ -293,14 +293,14 @@ class AlgoTimer:
 
     def run(self, steps: int) -> float:
         """Time ``steps`` more training steps; returns their env-steps/s."""
-        trainer, learner, device = self.trainer, self.trainer.learner, self.trainer.device
+        trainer, device = self.trainer, self.trainer.device
         block = 0.0
         for _ in range(steps):
             _sync(device)
             tick = time.perf_counter()
             trainer.env_step()
             tock = time.perf_counter()
-            self.critic_updates += learner.update(trainer.buffer)
+            self.critic_updates += trainer.update()
             _sync(device)
             done = time.perf_counter()
             self.env_time += tock - tick

@@ -39,6 +39,9 @@ def bootstrap_masks(
     return masks
 
 
+_SCALAR_FIELDS = ("reward", "terminated", "truncated")
+
+
 class ReplayBuffer:
     """FIFO replay of ``capacity`` transitions; ``terminated`` and ``truncated`` kept apart."""
 
@@ -70,13 +73,10 @@ class ReplayBuffer:
         for name, width in widths.items():
             self._columns[name] = slice(start, start + width)
             start += width
-        self.obs = self.storage[:, self._columns["obs"]]
-        self.act = self.storage[:, self._columns["act"]]
-        self.reward = self.storage[:, self._columns["reward"].start]
-        self.next_obs = self.storage[:, self._columns["next_obs"]]
-        self.terminated = self.storage[:, self._columns["terminated"].start]
-        self.truncated = self.storage[:, self._columns["truncated"].start]
-        self.mask = self.storage[:, self._columns["mask"]]
+        v = self.fields()
+        self.obs, self.act, self.reward = v["obs"], v["act"], v["reward"]
+        self.next_obs, self.terminated = v["next_obs"], v["terminated"]
+        self.truncated, self.mask = v["truncated"], v["mask"]
         self.ptr = 0
         self.size = 0
 
@@ -87,15 +87,13 @@ class ReplayBuffer:
         """Bytes held by the preallocated storage."""
         return self.storage.numel() * self.storage.element_size()
 
-    def _tensors(self) -> dict[str, Tensor]:
+    def fields(self, rows: Tensor | None = None) -> dict[str, Tensor]:
+        """Column views of ``rows`` (default: the whole storage), one per field; reward,
+        terminated and truncated are 1-D."""
+        rows = self.storage if rows is None else rows
         return {
-            "obs": self.obs,
-            "act": self.act,
-            "reward": self.reward,
-            "next_obs": self.next_obs,
-            "terminated": self.terminated,
-            "truncated": self.truncated,
-            "mask": self.mask,
+            name: rows[:, cols.start] if name in _SCALAR_FIELDS else rows[:, cols]
+            for name, cols in self._columns.items()
         }
 
     def add(
@@ -128,16 +126,11 @@ class ReplayBuffer:
     def sample(self, batch_size: int) -> Batch:
         """One uniform minibatch, shared by all members (their masks differ)."""
         idx = torch.randint(self.size, (batch_size,), generator=self.generator, device=self.device)
-        rows = self.storage[idx]
-        cols = self._columns
+        f = self.fields(self.storage[idx])
         return Batch(
-            obs=rows[:, cols["obs"]],
-            act=rows[:, cols["act"]],
-            reward=rows[:, cols["reward"].start],
-            next_obs=rows[:, cols["next_obs"]],
-            terminated=rows[:, cols["terminated"].start],
-            mask=rows[:, cols["mask"]].T,
-        )
+            obs=f["obs"], act=f["act"], reward=f["reward"], next_obs=f["next_obs"],
+            terminated=f["terminated"], mask=f["mask"].T,
+        )  # fmt: skip
 
     def state_dict(self) -> dict[str, Any]:
         """The stored transitions (only the filled part), pointer and sampling RNG."""
@@ -145,7 +138,7 @@ class ReplayBuffer:
         # whole preallocated storage.
         tensors = {
             k: v[: self.size].clone(memory_format=torch.contiguous_format).cpu()
-            for k, v in self._tensors().items()
+            for k, v in self.fields().items()
         }
         return {
             "tensors": tensors,
@@ -158,7 +151,7 @@ class ReplayBuffer:
         size = int(state["size"])
         if size > self.capacity:
             raise ValueError(f"checkpoint holds {size} transitions, capacity is {self.capacity}")
-        for name, tensor in self._tensors().items():
+        for name, tensor in self.fields().items():
             stored = state["tensors"][name]
             if stored.shape[1:] != tensor.shape[1:] or stored.shape[0] != size:
                 raise ValueError(f"replay field {name!r} has shape {tuple(stored.shape)}")

@@ -79,6 +79,8 @@ class EnsembleLearner:
         self.generator.manual_seed(config.seed + 1)
         # Member index of every critic (member-major order).
         self.critic_member = torch.arange(self.n, device=device).repeat_interleave(self.per)
+        # First critic of every member, [N, 1]: own-pool subsets index from it.
+        self._member_first = (torch.arange(self.n, device=device) * self.per).unsqueeze(1)
         self.stats = self._zero_stats()
         # The network passes of the updates, torch.compile'd with ``config.compile`` (acting,
         # at batch 1, stays eager). The compiled wrappers share the modules' parameters.
@@ -143,10 +145,7 @@ class EnsembleLearner:
         else:
             s = self._subset(self.per)  # positions within each member's own critics
             m = self.per if s is None else s.shape[0]
-            index = None
-            if s is not None:
-                members = torch.arange(self.n, device=self.device).unsqueeze(1)
-                index = (members * self.per + s).flatten()
+            index = None if s is None else (self._member_first + s).flatten()
             own_a = next_a.unsqueeze(1).expand(-1, m, -1, -1).reshape(self.n * m, -1, self.act_dim)
             next_q = self._target_fn(batch.next_obs, own_a, index=index)
             next_q = next_q.view(self.n, m, -1).transpose(0, 1)  # [M, N, B]

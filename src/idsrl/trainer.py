@@ -283,6 +283,16 @@ class Trainer:
         obs = torch.as_tensor(self.obs, dtype=torch.float32, device=self.device)
         return acting.explore_action(self.learner, obs).cpu().numpy().astype(np.float64)
 
+    def update(self) -> int:
+        """One env step's learning (SPEC §4); returns the critic updates it made. Also counts,
+        on the device, the updates whose running sums stayed finite (for the non-finite
+        report's first bad step)."""
+        done = self.learner.update(self.buffer)
+        s = self.learner.stats
+        sums = torch.stack([getattr(s, name) for name in _STAT_NAMES])
+        self._finite_updates += torch.isfinite(sums).all()
+        return done
+
     def env_step(self) -> None:
         action = self.act()
         step = self.step + 1
@@ -326,10 +336,7 @@ class Trainer:
             while self.step < c.steps:
                 self.env_step()
                 if self.step >= c.learning_starts:
-                    self.learner.update(self.buffer)
-                    s = self.learner.stats
-                    sums = torch.stack([getattr(s, name) for name in _STAT_NAMES])
-                    self._finite_updates += torch.isfinite(sums).all()
+                    self.update()
                 if self.step % _DRAIN_EVERY == 0:
                     self._drain()
                 bar.update(1)
@@ -540,7 +547,7 @@ class Trainer:
         size = self.buffer.size
         out["replay"] = {"size": size}
         if size:
-            for name, tensor in self.buffer._tensors().items():
+            for name, tensor in self.buffer.fields().items():
                 out["replay"][name] = _summary(tensor[:size])
         if size and self.step >= self.config.learning_starts:
             with torch.no_grad():
