@@ -11,8 +11,10 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from idsrl import acting
-from idsrl.bench import (
-    BenchArgs,
+from idsrl.bench import BenchArgs, run_bench
+from idsrl.buffer import Batch
+from idsrl.config import ALGOS, Config, resolve
+from idsrl.flops import (
     Shapes,
     acting_flops,
     actor_update_flops,
@@ -20,10 +22,7 @@ from idsrl.bench import (
     env_step_flops,
     mlp_backward_flops,
     mlp_forward_flops,
-    run_bench,
 )
-from idsrl.buffer import Batch
-from idsrl.config import ALGOS, Config, resolve
 from idsrl.learner import EnsembleLearner
 
 # obs 2, act 2, one hidden layer of 4: actor [2, 4, 4], critic [4, 4, 1].
@@ -141,10 +140,10 @@ class FakeSB3Timer:
 def test_sac_and_sb3_alternate_in_rounds(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from idsrl import bench
+    from idsrl import bench_sb3
 
-    monkeypatch.setattr(bench, "SB3Timer", FakeSB3Timer)
-    monkeypatch.setattr(bench, "sb3_available", lambda: True)
+    monkeypatch.setattr(bench_sb3, "SB3Timer", FakeSB3Timer)
+    monkeypatch.setattr(bench_sb3, "sb3_available", lambda: True)
     args = BenchArgs(algos=("sac",), env="Pendulum-v1", fill=20, warmup=0, steps=2, rounds=3,
                      hidden_sizes=(8,), batch_size=8, device="cpu")  # fmt: skip
     result = run_bench(args)
@@ -166,7 +165,7 @@ def test_bench_rejects_bad_counts(field: str, value: int) -> None:
 
 
 def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) -> None:
-    from idsrl.trainer import SharedCPUWarning, warn_if_cpu_shared
+    from idsrl.resources import SharedCPUWarning, warn_if_cpu_shared
 
     config = resolve(Config(env="Pendulum-v1"))
     cpu = torch.device("cpu")

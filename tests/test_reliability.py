@@ -35,8 +35,9 @@ from idsrl.checkpoint import (
 )
 from idsrl.cli import main
 from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
+from idsrl.guards import NONFINITE_REPORT
 from idsrl.learner import EnsembleLearner
-from idsrl.trainer import NONFINITE_REPORT, Trainer
+from idsrl.trainer import Trainer
 
 TIMING = {"wall_time", "env_steps_per_s"}
 SRC = Path(idsrl.__file__).resolve().parents[1]
@@ -203,6 +204,27 @@ def test_corrupt_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, how: 
     assert used == older
     message = str(caught[0].message)
     assert str(newer) in message and str(older) in message
+
+
+def test_checkpoints_that_pickled_the_episode_in_the_trainer_module_still_load(
+    tmp_path: Path,
+) -> None:
+    from idsrl.runstate import EpisodeState
+
+    out = tmp_path / "run"
+    trainer = Trainer(cfg(out))
+    for _ in range(7):  # mid-episode: the resume replays these actions
+        trainer.env_step()
+    # Save as the code before idsrl.runstate did (old runs' checkpoints hold this name).
+    EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.trainer", "_EpisodeState"
+    try:
+        path = trainer.save_checkpoint()
+    finally:
+        EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.runstate", "EpisodeState"
+    assert path is not None and b"_EpisodeState" in path.read_bytes()
+    resumed = Trainer(cfg(out), resume=True)
+    assert resumed.step == 7 and isinstance(resumed.run.episode, EpisodeState)
+    assert np.array_equal(resumed.run.obs, trainer.run.obs)
 
 
 def test_resume_after_a_corrupt_newest_checkpoint_is_still_exact(

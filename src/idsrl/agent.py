@@ -15,17 +15,13 @@ import torch
 from idsrl import acting
 from idsrl.checkpoint import load_latest, read_checkpoint
 from idsrl.config import Config, from_json_dict, resolve
+from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import ConfigError
+from idsrl.evaluation import evaluate_policy
 from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
-from idsrl.trainer import (
-    ActionScaler,
-    Trainer,
-    build_env,
-    env_dims,
-    evaluate_policy,
-    resolve_device,
-)
+from idsrl.resources import resolve_device
+from idsrl.trainer import Trainer
 
 # Fields a resumed run may change; any other difference would make it a different run.
 RESUMABLE_CHANGES = frozenset(

@@ -3,22 +3,18 @@
 For every algorithm the benchmark builds a real :class:`~idsrl.trainer.Trainer`, fills its
 replay buffer with ``fill`` uniform-random steps, runs ``warmup`` untimed training steps and
 then times ``steps`` training steps of the trainer's own loop body (``env_step()`` then
-``learner.update()``: env stepping, acting, replay and every update). The work of one env
-step is counted analytically from the network shapes and the realised update-to-data ratio
-(:func:`env_step_flops`), and compared with the rate of a batched matmul at the ensemble's
-shapes measured in the same process, one untimed bmm after every timed step
-(:class:`MatmulProbe`), so that both see the same load on a shared machine. SPEC §7.
-
-FLOP convention: only the matrix products of the MLPs are counted, 2 FLOPs per
-multiply-add. Bias additions, activations, the policy's log-probabilities, losses, Adam and
-the Polyak average are elementwise work and are not counted (they are a few percent of the
-matmul FLOPs at width 256), so the achieved rate is a lower bound of the arithmetic done.
+``update()``: env stepping, acting, replay and every update). The work of one env step is
+counted analytically from the network shapes and the realised update-to-data ratio
+(:func:`idsrl.flops.env_step_flops`, which also states the FLOP convention), and compared
+with the rate of a batched matmul at the ensemble's shapes measured in the same process, one
+untimed bmm after every timed step (:class:`MatmulProbe`), so that both see the same load
+on a shared machine. Stable-Baselines3 SAC, when installed, is timed beside idsrl SAC
+(:mod:`idsrl.bench_sb3`). SPEC §7.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import statistics
 import time
@@ -31,140 +27,17 @@ import torch
 
 from idsrl.config import Algo, Config, resolve
 from idsrl.errors import ConfigError
+from idsrl.flops import (
+    Shapes,
+    acting_flops,
+    actor_update_flops,
+    critic_update_flops,
+    env_step_flops,
+)
 from idsrl.io import atomic_write_bytes
-
-# --- FLOP counting --------------------------------------------------------------------------
-
-
-def mlp_forward_flops(sizes: Sequence[int], rows: int) -> int:
-    """Matmul FLOPs of one MLP forward pass over ``rows`` inputs.
-
-    ``sizes`` is ``[in, *hidden, out]``; every layer costs ``2 * rows * fan_in * fan_out``.
-    For an ensemble, ``rows`` is the number of (member, sample) pairs computed.
-    """
-    return sum(2 * rows * a * b for a, b in itertools.pairwise(sizes))
-
-
-def mlp_backward_flops(
-    sizes: Sequence[int], rows: int, *, weight_grads: bool, input_grad: bool
-) -> int:
-    """Matmul FLOPs of one MLP backward pass over ``rows`` inputs.
-
-    Each layer's gradient with respect to its input (``grad @ W^T``) costs as much as its
-    forward matmul, and so does its weight gradient (``x^T @ grad``). Autograd computes the
-    first layer's input gradient only when the input needs one (``input_grad``: the actor loss
-    differentiates the critic with respect to the action), and weight gradients only for
-    trained parameters (``weight_grads``; the actor loss uses detached critic weights).
-    """
-    total = 0
-    for layer, (a, b) in enumerate(itertools.pairwise(sizes)):
-        matmul = 2 * rows * a * b
-        if weight_grads:
-            total += matmul
-        if layer > 0 or input_grad:
-            total += matmul
-    return total
-
-
-@dataclass(frozen=True)
-class Shapes:
-    """What the FLOP count of one algorithm depends on (a resolved config plus env sizes)."""
-
-    obs_dim: int
-    act_dim: int
-    hidden: tuple[int, ...]
-    batch: int
-    members: int
-    """N, the actors."""
-    critics_per_member: int
-    target_subset: int
-    """|M|: target critics evaluated per member's next action."""
-    actor_q: str
-    """'own' (each member's own critics at its action) or 'mean' (all critics at all)."""
-    explore: str
-    """'ids', 'ucb' or 'sample'."""
-    candidates_per_actor: int = 1
-
-    @classmethod
-    def of(cls, config: Config, obs_dim: int, act_dim: int) -> Shapes:
-        c = resolve(config)
-        assert c.num_members is not None and c.critics_per_member is not None
-        assert c.target_subset is not None and c.actor_q is not None and c.explore is not None
-        return cls(obs_dim, act_dim, tuple(c.hidden_sizes), c.batch_size, c.num_members,
-                   c.critics_per_member, c.target_subset, c.actor_q, c.explore,
-                   c.candidates_per_actor)  # fmt: skip
-
-    @property
-    def critics(self) -> int:
-        return self.members * self.critics_per_member
-
-    @property
-    def actor_sizes(self) -> list[int]:
-        return [self.obs_dim, *self.hidden, 2 * self.act_dim]
-
-    @property
-    def critic_sizes(self) -> list[int]:
-        return [self.obs_dim + self.act_dim, *self.hidden, 1]
-
-
-def critic_update_flops(s: Shapes) -> int:
-    """One critic update of all members (``EnsembleLearner.update_critic``).
-
-    Actor forward at ``s'`` (N x B rows); target critics forward over the |M| subset critics
-    at each of the N members' next actions (|M| x N x B rows, for both target pools); online
-    critics forward and backward with weight gradients (E x B rows, E = N * critics per
-    member).
-    """
-    rows = s.critics * s.batch
-    return (
-        mlp_forward_flops(s.actor_sizes, s.members * s.batch)
-        + mlp_forward_flops(s.critic_sizes, s.target_subset * s.members * s.batch)
-        + mlp_forward_flops(s.critic_sizes, rows)
-        + mlp_backward_flops(s.critic_sizes, rows, weight_grads=True, input_grad=False)
-    )
-
-
-def actor_update_flops(s: Shapes) -> int:
-    """One actor (and temperature) update of all members (``EnsembleLearner.update_actor``).
-
-    Actor forward and backward (N x B rows); critic forward and the backward to the action
-    input through frozen weights: ``actor_q='own'`` evaluates each member's own critics at its
-    actions (E x B rows), ``'mean'`` every critic at every member's actions (E x N x B rows).
-    """
-    rows = s.critics * s.batch * (s.members if s.actor_q == "mean" else 1)
-    actor_rows = s.members * s.batch
-    return (
-        mlp_forward_flops(s.actor_sizes, actor_rows)
-        + mlp_backward_flops(s.actor_sizes, actor_rows, weight_grads=True, input_grad=False)
-        + mlp_forward_flops(s.critic_sizes, rows)
-        + mlp_backward_flops(s.critic_sizes, rows, weight_grads=False, input_grad=True)
-    )
-
-
-def acting_flops(s: Shapes) -> int:
-    """One behaviour action (``acting.explore_action``) for one observation.
-
-    Every rule runs all N actors once; ``ids`` then evaluates all E critics at the K = k*N
-    candidates, ``ucb`` at the N candidates, ``sample`` evaluates no critic.
-    """
-    actors = mlp_forward_flops(s.actor_sizes, s.members)
-    if s.explore == "sample":
-        return actors
-    k = s.members * (s.candidates_per_actor if s.explore == "ids" else 1)
-    return actors + mlp_forward_flops(s.critic_sizes, s.critics * k)
-
-
-def env_step_flops(s: Shapes, utd: float) -> float:
-    """FLOPs of one training env step: ``utd`` critic updates, one actor update, one action."""
-    return utd * critic_update_flops(s) + actor_update_flops(s) + acting_flops(s)
-
+from idsrl.resources import synchronize
 
 # --- the machine's matmul rate --------------------------------------------------------------
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 class MatmulProbe:
@@ -193,10 +66,10 @@ class MatmulProbe:
             torch.bmm(self.x, self.w)
 
     def sample(self) -> None:
-        _sync(self.device)
+        synchronize(self.device)
         tick = time.perf_counter()
         torch.bmm(self.x, self.w)
-        _sync(self.device)
+        synchronize(self.device)
         self.times.append(time.perf_counter() - tick)
 
     @property
@@ -273,7 +146,8 @@ class AlgoTimer:
     blocks of training steps (:meth:`run`) and sums them; :meth:`row` is the result."""
 
     def __init__(self, args: BenchArgs, algo: Algo, **changes: Any) -> None:
-        from idsrl.trainer import Trainer, env_dims
+        from idsrl.envs import env_dims
+        from idsrl.trainer import Trainer
 
         self.algo = algo
         self.trainer = trainer = Trainer(bench_config(args, algo, **changes))
@@ -296,12 +170,12 @@ class AlgoTimer:
         trainer, device = self.trainer, self.trainer.device
         block = 0.0
         for _ in range(steps):
-            _sync(device)
+            synchronize(device)
             tick = time.perf_counter()
             trainer.env_step()
             tock = time.perf_counter()
             self.critic_updates += trainer.update()
-            _sync(device)
+            synchronize(device)
             done = time.perf_counter()
             self.env_time += tock - tick
             self.update_time += done - tock
@@ -344,87 +218,6 @@ def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
     return timer.row()
 
 
-class SB3Timer:
-    """Stable-Baselines3 SAC on the same task and settings, timed in blocks like
-    :class:`AlgoTimer`.
-
-    Same widths, batch, buffer, learning rate, gamma, tau, one gradient step per env step;
-    the fill runs SB3's own uniform-random warm-up, then ``warmup`` untimed training steps.
-    """
-
-    def __init__(self, args: BenchArgs) -> None:
-        from stable_baselines3 import SAC
-
-        from idsrl.trainer import build_env, resolve_device
-
-        config = bench_config(args, "sac")
-        self.device = resolve_device(args.device)
-        self.model = SAC(
-            "MlpPolicy", build_env(config), learning_rate=config.actor_lr,
-            buffer_size=config.buffer_size, learning_starts=args.fill,
-            batch_size=args.batch_size, tau=config.tau, gamma=config.gamma, train_freq=1,
-            gradient_steps=1, policy_kwargs={"net_arch": list(args.hidden_sizes)},
-            seed=args.seed, device=self.device, verbose=0,
-        )  # fmt: skip
-        self.model.learn(total_timesteps=args.fill + args.warmup)
-        self.steps = 0
-        self.elapsed = 0.0
-        self.block_rates: list[float] = []
-
-    def run(self, steps: int) -> float:
-        _sync(self.device)
-        start = time.perf_counter()
-        self.model.learn(total_timesteps=steps, reset_num_timesteps=False)
-        _sync(self.device)
-        block = time.perf_counter() - start
-        self.elapsed += block
-        self.steps += steps
-        self.block_rates.append(steps / block)
-        return steps / block
-
-    def row(self) -> dict[str, Any]:
-        return {
-            "algo": "sb3-sac",
-            "steps_per_s": self.steps / self.elapsed,
-            "steps": self.steps,
-            "block_steps_per_s": self.block_rates,
-        }
-
-
-def sb3_available() -> bool:
-    try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def bench_sb3(args: BenchArgs) -> dict[str, Any] | None:
-    """Stable-Baselines3 SAC timed over ``args.steps`` steps, or None when not installed."""
-    if not sb3_available():
-        return None
-    timer = SB3Timer(args)
-    timer.run(args.steps)
-    return timer.row()
-
-
-def paired_sac_sb3(args: BenchArgs) -> tuple[dict[str, Any], dict[str, Any]]:
-    """idsrl SAC and SB3 SAC in ``args.rounds`` alternating blocks of ``args.steps`` steps.
-
-    Alternating the two in one process puts them under the same machine load block by
-    block; the ratio is the median of the per-round ratios (a shared machine's load moves
-    by tens of percent within seconds, which a single block of each would inherit).
-    """
-    ours, theirs = AlgoTimer(args, "sac"), SB3Timer(args)
-    ratios = []
-    for _ in range(args.rounds):
-        ratios.append(ours.run(args.steps) / theirs.run(args.steps))
-    peer = theirs.row()
-    peer["round_ratios"] = ratios
-    peer["idsrl_sac_ratio"] = statistics.median(ratios)
-    return ours.row(), peer
-
-
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """The printed table: one line per algorithm."""
     head = (
@@ -453,19 +246,21 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
     for name in ("fill", "warmup", "threads"):
         if getattr(args, name) < 0:
             raise ConfigError(f"bench --{name} must be >= 0, got {getattr(args, name)}")
+    from idsrl import bench_sb3  # imports this module: here, not at the top
+
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    paired = args.sb3 and "sac" in args.algos and sb3_available()
+    paired = args.sb3 and "sac" in args.algos and bench_sb3.sb3_available()
     rows: list[dict[str, Any]] = []
     peer: dict[str, Any] | None = None
     for algo in args.algos:
         if algo == "sac" and paired:
-            sac, peer = paired_sac_sb3(args)
+            sac, peer = bench_sb3.paired_sac_sb3(args)
             rows.append(sac)
         else:
             rows.append(bench_algo(args, algo))
     if args.sb3 and not paired:
-        peer = bench_sb3(args)
+        peer = bench_sb3.bench_sb3(args)
     settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
     settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes))
     result = {

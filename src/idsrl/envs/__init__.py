@@ -1,4 +1,5 @@
-"""The environment layer: ``make_env``, the sparse-reward benchmark and its calibration.
+"""The environment layer: ``make_env`` (and ``build_env`` for a config), the agent's action
+scaling, the sparse-reward benchmark and its calibration.
 
 See docs/sparse.md for the sparse benchmark and the shipped thresholds.
 """
@@ -16,7 +17,14 @@ from idsrl.envs.calibrate import (
     sparse_quantile,
     zeroed_mask,
 )
-from idsrl.envs.make import env_record, make_env, resolve_threshold
+from idsrl.envs.make import (
+    ActionScaler,
+    build_env,
+    env_dims,
+    env_record,
+    make_env,
+    resolve_threshold,
+)
 from idsrl.envs.sparse import DENSE_REWARD_KEY, DenseRewardInfo, SparseReward, sparsify_reward
 from idsrl.envs.thresholds import SHIPPED_TABLE_PATH, shipped_table, shipped_threshold
 
@@ -24,11 +32,14 @@ __all__ = [
     "DEFAULT_CALIBRATION_STEPS",
     "DENSE_REWARD_KEY",
     "SHIPPED_TABLE_PATH",
+    "ActionScaler",
     "CalibrateArgs",
     "CalibrationResult",
     "DenseRewardInfo",
     "SparseReward",
+    "build_env",
     "calibrate",
+    "env_dims",
     "env_record",
     "episode_confidence_interval",
     "make_env",

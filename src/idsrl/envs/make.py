@@ -1,4 +1,5 @@
-"""``make_env``: build a Gymnasium env that idsrl can train on, optionally sparsified."""
+"""``make_env``: build a Gymnasium env that idsrl can train on, optionally sparsified;
+``build_env`` for a config, ``env_dims`` and ``ActionScaler`` for the agent's side of it."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import importlib
 import importlib.metadata
 import warnings
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +17,9 @@ from gymnasium import spaces
 from idsrl.envs.sparse import DenseRewardInfo, SparseReward, check_threshold
 from idsrl.envs.thresholds import check_sparsity, describe_shipped, shipped_entry
 from idsrl.errors import ConfigError, EnvError
+
+if TYPE_CHECKING:
+    from idsrl.config import Config
 
 DMC_NAMESPACE = "dm_control"
 """Gymnasium namespace of the DeepMind Control Suite envs that ``shimmy`` registers."""
@@ -203,6 +207,38 @@ def make_env(
     if tau is not None:
         return SparseReward(env, tau)
     return DenseRewardInfo(env)
+
+
+def build_env(config: Config) -> gym.Env[Any, Any]:
+    """The env of a resolved config (sparsified if the config says so)."""
+    return make_env(
+        config.env,
+        env_kwargs=config.env_kwargs,
+        sparsity=config.sparsity,
+        sparse_threshold=config.sparse_threshold,
+    )
+
+
+def env_dims(env: gym.Env[Any, Any]) -> tuple[int, int]:
+    """Flat observation and action sizes of a Box/Box env."""
+    obs_space, act_space = env.observation_space, env.action_space
+    if not isinstance(act_space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box):
+        raise EnvError("idsrl needs Box observation and action spaces")
+    return int(np.prod(obs_space.shape)), int(np.prod(act_space.shape))
+
+
+class ActionScaler:
+    """Maps the agent's ``[-1, 1]^A`` actions to the env's Box bounds and back."""
+
+    def __init__(self, space: gym.spaces.Box) -> None:
+        self.low = space.low.astype(np.float64)
+        self.high = space.high.astype(np.float64)
+
+    def to_env(self, action: np.ndarray) -> np.ndarray:
+        scaled = self.low + (np.asarray(action, dtype=np.float64) + 1.0) * 0.5 * (
+            self.high - self.low
+        )
+        return np.clip(scaled, self.low, self.high)
 
 
 def _version(distribution: str) -> str | None:

@@ -1,0 +1,123 @@
+"""Greedy evaluation and the metrics row.
+
+:func:`evaluate_policy` runs whole episodes of a policy (the trainer's evaluations and
+``Agent.evaluate``); :class:`HostStats` sums the learner's running statistics on the host
+between two rows; :func:`metrics_row` puts an evaluation, the training returns, the timing
+and those statistics into one row of ``records.METRIC_FIELDS``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from idsrl import acting
+from idsrl.envs import ActionScaler
+from idsrl.learner import EnsembleLearner
+
+#: The learner statistics of a row: env-step-weighted means over the row's window.
+MEAN_STATS = ("target_var", "critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean",
+              "q_std")  # fmt: skip
+_COUNTS = ("critic_updates", "actor_updates")
+
+
+def evaluate_policy(
+    policy: Any, env: gym.Env[Any, Any], episodes: int, seed: int
+) -> dict[str, float]:
+    """Run ``episodes`` episodes of ``policy(obs) -> env action``; seeds ``seed, seed+1, ...``.
+
+    Returns the mean and std of the env's return (sparse when sparsified), of the dense return
+    (``info["dense_reward"]``) and the mean episode length.
+    """
+    returns, dense, lengths = [], [], []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        total = dense_total = 0.0
+        length = 0
+        while True:
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            total += float(reward)
+            dense_total += float(info.get("dense_reward", reward))
+            length += 1
+            if terminated or truncated:
+                break
+        returns.append(total)
+        dense.append(dense_total)
+        lengths.append(length)
+    return {
+        "eval_return_mean": float(np.mean(returns)),
+        "eval_return_std": float(np.std(returns)),
+        "eval_dense_return_mean": float(np.mean(dense)),
+        "eval_dense_return_std": float(np.std(dense)),
+        "eval_length_mean": float(np.mean(lengths)),
+    }
+
+
+def greedy_policy(
+    learner: EnsembleLearner, scaler: ActionScaler
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``obs -> env action`` of the learner's greedy (evaluation) rule."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        tensor = torch.as_tensor(obs, dtype=torch.float32, device=learner.device)
+        return scaler.to_env(acting.greedy_action(learner, tensor).cpu().numpy())
+
+    return policy
+
+
+@dataclass
+class HostStats:
+    """The learner's statistics since the last metrics row, summed on the host.
+
+    ``sums`` holds the update counts as they are and every other statistic times the env
+    steps it averaged over; ``weight`` is those env steps. A checkpoint keeps both.
+    """
+
+    sums: dict[str, float] = field(default_factory=dict)
+    weight: float = 0.0
+
+    def plus(self, stats: dict[str, float], env_steps: int) -> HostStats:
+        """These sums and the learner's averages ``stats`` over ``env_steps`` more steps."""
+        sums = dict(self.sums)
+        for name, value in stats.items():
+            if name in _COUNTS:
+                sums[name] = sums.get(name, 0.0) + value
+            elif name != "utd":
+                sums[name] = sums.get(name, 0.0) + env_steps * value
+        return HostStats(sums, self.weight + env_steps)
+
+    def row(self) -> dict[str, float]:
+        """The means (NaN before any update), the update counts and the realised UTD."""
+        w = self.weight
+        row = {name: self.sums.get(name, 0.0) / w if w else float("nan") for name in MEAN_STATS}
+        cu = self.sums.get("critic_updates", 0.0)
+        row["critic_updates"] = cu
+        row["actor_updates"] = self.sums.get("actor_updates", 0.0)
+        # Critic updates per env step that updated (warm-up steps excluded).
+        row["utd"] = cu / row["actor_updates"] if row["actor_updates"] else 0.0
+        return row
+
+
+def metrics_row(
+    step: int,
+    evaluation: dict[str, float],
+    train_returns: Sequence[float],
+    wall_time: float,
+    steps_per_s: float,
+    stats: HostStats,
+) -> dict[str, float]:
+    """One row: the evaluation at ``step``, the mean of the last 10 training returns, the
+    training wall time and rate, and the learner's statistics."""
+    row: dict[str, float] = {"step": float(step), **evaluation}
+    recent = train_returns[-10:]
+    row["train_return_mean"] = float(np.mean(recent)) if recent else float("nan")
+    row["train_episodes"] = float(len(train_returns))
+    row["wall_time"] = wall_time
+    row["env_steps_per_s"] = steps_per_s
+    row.update(stats.row())
+    return row

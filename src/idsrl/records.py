@@ -1,0 +1,198 @@
+"""The run's records: one ``write(step, row)`` fanned out to every sink (Acme-style loggers).
+
+A :class:`Sink` is one destination of the metrics rows: :class:`CsvSink` (``metrics.csv``),
+:class:`TensorBoardSink` (``tb/``) and :class:`ProgressSink` (the progress bar). Each knows
+how to continue a resumed run (:meth:`Sink.resume`): the CSV drops the rows a killed run
+wrote after its last checkpoint, TensorBoard purges their events. :meth:`Records.open`
+writes ``config.json`` and picks the sinks a config asks for; adding a sink (a JSON-lines
+file, an experiment tracker) is a new subclass and one line there.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from idsrl.config import Config, to_json_dict
+from idsrl.envs import env_record
+from idsrl.io import atomic_write_bytes
+
+METRIC_FIELDS = [
+    "step", "eval_return_mean", "eval_return_std", "eval_dense_return_mean",
+    "eval_dense_return_std", "eval_length_mean", "train_return_mean", "train_episodes",
+    "wall_time", "env_steps_per_s", "utd", "target_var", "critic_loss", "actor_loss",
+    "alpha_loss", "alpha", "q_mean", "q_std", "critic_updates", "actor_updates",
+]  # fmt: skip
+"""The columns of ``metrics.csv``, in order: the keys of every metrics row."""
+
+Row = Mapping[str, float]
+
+
+class Sink:
+    """One destination of the metrics rows; every method is a no-op unless overridden."""
+
+    def resume(self, step: int, rows: Sequence[Row]) -> None:
+        """Called once, before any write: the run continues after ``step`` (0: a new run)
+        with ``rows`` as its rows so far. Anything this sink holds past ``step`` was written
+        by a run that was killed after its last checkpoint, and must go."""
+
+    def write(self, step: int, row: Row) -> None:
+        """Record the metrics row of ``step``."""
+
+    def advance(self, step: int) -> None:
+        """The loop finished env step ``step`` (every step, so keep it cheap)."""
+
+    def close(self) -> None:
+        """Flush and release what the sink holds open."""
+
+
+class CsvSink(Sink):
+    """``metrics.csv``, rewritten whole (atomically, so never half a file) at every row."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.rows: list[Row] = []
+
+    def resume(self, step: int, rows: Sequence[Row]) -> None:
+        self.rows = list(rows)
+        if step:  # drop any rows a killed run wrote after its last checkpoint
+            self._rewrite()
+
+    def write(self, step: int, row: Row) -> None:
+        self.rows.append(row)
+        self._rewrite()
+
+    def _rewrite(self) -> None:
+        text = io.StringIO()
+        out = csv.DictWriter(text, fieldnames=METRIC_FIELDS)
+        out.writeheader()
+        for r in self.rows:
+            out.writerow({k: (int(v) if k == "step" else v) for k, v in r.items()})
+        atomic_write_bytes(self.path, text.getvalue().encode())
+
+
+class TensorBoardSink(Sink):
+    """One scalar per column (``step`` is the x axis), flushed at every row."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.writer: Any = None
+
+    def resume(self, step: int, rows: Sequence[Row]) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        # purge_step drops the events, at steps >= purge_step, that a killed run wrote after
+        # its last checkpoint. The checkpoint's own step keeps its row when that row is kept.
+        purge = None
+        if step:
+            kept = bool(rows) and int(rows[-1]["step"]) == step
+            purge = step + 1 if kept else step
+        self.writer = SummaryWriter(str(self.folder), purge_step=purge)
+
+    def write(self, step: int, row: Row) -> None:
+        for name, value in row.items():
+            if name != "step":
+                self.writer.add_scalar(name, value, step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+class ProgressSink(Sink):
+    """A tqdm bar over the run's steps, showing the last evaluation and UTD."""
+
+    def __init__(self, total: int, desc: str) -> None:
+        self.total, self.desc = total, desc
+        self.bar: Any = None
+
+    def resume(self, step: int, rows: Sequence[Row]) -> None:
+        self.bar = tqdm(total=self.total, initial=step, unit="step", dynamic_ncols=True,
+                        desc=self.desc)  # fmt: skip
+
+    def advance(self, step: int) -> None:
+        self.bar.update(step - self.bar.n)
+
+    def write(self, step: int, row: Row) -> None:
+        self.bar.set_postfix(eval=f"{row['eval_return_mean']:.1f}", utd=f"{row['utd']:.2f}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
+    """``config.json``: the resolved config, the env's record, library versions, the device."""
+    env = env_record(config.env, config.env_kwargs, config.sparse_threshold, config.sparsity)
+    record = {
+        "config": to_json_dict(config),
+        "env": env,
+        "versions": {"torch": torch.__version__, "numpy": np.__version__},
+        "device": str(device),
+    }
+    atomic_write_bytes(run_dir / "config.json", json.dumps(record, indent=2).encode())
+
+
+class Records:
+    """The run's records: each metrics row goes to every sink, in order. A context manager
+    that closes the sinks (last opened first)."""
+
+    def __init__(self, sinks: Sequence[Sink]) -> None:
+        self.sinks = list(sinks)
+
+    @classmethod
+    def open(
+        cls,
+        config: Config,
+        run_dir: Path | None,
+        device: torch.device,
+        step: int,
+        rows: Sequence[Row],
+    ) -> Records:
+        """The records of a run continuing after ``step`` (0: a new one) with ``rows``:
+        ``config.json`` written, every sink the config asks for resumed. Without a run
+        directory only the progress bar remains."""
+        sinks: list[Sink] = []
+        if run_dir is not None:
+            write_config(run_dir, config, device)
+            sinks.append(CsvSink(run_dir / "metrics.csv"))
+            if config.tensorboard:
+                sinks.append(TensorBoardSink(run_dir / "tb"))
+        if config.progress:
+            sinks.append(ProgressSink(config.steps, f"{config.algo} {config.env}"))
+        records = cls([])
+        try:
+            for sink in sinks:
+                sink.resume(step, rows)
+                records.sinks.append(sink)
+        except BaseException:
+            records.close()
+            raise
+        return records
+
+    def write(self, step: int, row: Row) -> None:
+        for sink in self.sinks:
+            sink.write(step, row)
+
+    def advance(self, step: int) -> None:
+        for sink in self.sinks:
+            sink.advance(step)
+
+    def close(self) -> None:
+        for sink in reversed(self.sinks):
+            sink.close()
+
+    def __enter__(self) -> Records:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

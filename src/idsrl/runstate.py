@@ -1,0 +1,146 @@
+"""The run state: everything a checkpoint holds, how it is saved, and how it is restored.
+
+A checkpoint (see :mod:`idsrl.checkpoint` for the file format) is the dict of
+:meth:`RunState.state_dict`: the config, the step, the learner and the replay buffer (their
+own ``state_dict``), the warm-up actions' rng, the training episode in progress, the last
+observation, the training returns, the metrics rows, the training wall time and the host
+sums of the learner's statistics since the last row. A MuJoCo env cannot be pickled, so the
+episode is kept as its reset (seed and the env's rng state) and its actions, and a resume
+replays them (:meth:`RunState.restore`), checking that the env lands on the saved
+observation.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from idsrl.buffer import ReplayBuffer
+from idsrl.checkpoint import load_latest, quarantine_newer, save_checkpoint
+from idsrl.config import Config, to_json_dict
+from idsrl.errors import ConfigError, EnvError
+from idsrl.evaluation import HostStats
+from idsrl.learner import EnsembleLearner
+
+
+@dataclass
+class EpisodeState:
+    """What is needed to rebuild the current training episode after a resume."""
+
+    reset_seed: int | None
+    rng_state: dict[str, Any]
+    actions: list[np.ndarray] = field(default_factory=list)
+    ret: float = 0.0
+
+
+class RunState:
+    """The state of one run that a checkpoint holds; the env, learner and buffer are shared
+    with the trainer, which steps, updates and fills them."""
+
+    def __init__(
+        self,
+        config: Config,
+        env: gym.Env[Any, Any],
+        learner: EnsembleLearner,
+        buffer: ReplayBuffer,
+    ) -> None:
+        self.config, self.env, self.learner, self.buffer = config, env, learner, buffer
+        self.rng = np.random.default_rng(config.seed + 3)  # warm-up actions
+        self.step = 0
+        self.train_returns: list[float] = []
+        self.metrics: list[dict[str, float]] = []
+        self.elapsed = 0.0  # training wall time, summed over resumes
+        self.stats = HostStats()
+        self.last_checkpoint: Path | None = None
+        self.obs: np.ndarray
+        self.episode = self._start_episode(reset_seed=config.seed)
+
+    # --- episodes --------------------------------------------------------------------------
+
+    def _start_episode(self, reset_seed: int | None) -> EpisodeState:
+        state = EpisodeState(
+            reset_seed, copy.deepcopy(dict(self.env.unwrapped.np_random.bit_generator.state))
+        )
+        self.obs, _ = self.env.reset(seed=reset_seed)
+        return state
+
+    def advance(
+        self, env_action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool
+    ) -> None:
+        """Count one env step of the training episode; a new one starts when it ``done``."""
+        self.episode.actions.append(env_action)
+        self.episode.ret += reward
+        self.obs = next_obs
+        self.step += 1
+        if done:
+            self.train_returns.append(self.episode.ret)
+            self.episode = self._start_episode(reset_seed=None)
+
+    def _replay_episode(self, episode: EpisodeState, expected_obs: np.ndarray) -> None:
+        """Rebuild the env mid-episode by replaying its actions from the recorded reset."""
+        self.env.unwrapped.np_random.bit_generator.state = copy.deepcopy(episode.rng_state)
+        self.obs, _ = self.env.reset(seed=episode.reset_seed)
+        for action in episode.actions:
+            self.obs, *_ = self.env.step(action)
+        self.episode = episode
+        if not np.allclose(self.obs, expected_obs, rtol=0, atol=1e-6):
+            raise EnvError(
+                f"{self.config.env} did not replay deterministically, so this run cannot be "
+                "resumed exactly mid-episode"
+            )
+
+    # --- checkpoints -----------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "config": to_json_dict(self.config),
+            "step": self.step,
+            "learner": self.learner.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "episode": self.episode,
+            "obs": self.obs,
+            "train_returns": self.train_returns,
+            "metrics": self.metrics,
+            "elapsed": self.elapsed,
+            "host_stats": self.stats.sums,
+            "stat_weight": self.stats.weight,
+        }
+
+    def save(self, run_dir: Path) -> Path:
+        """Write the checkpoint of the current step (the caller checks it is finite)."""
+        self.last_checkpoint = save_checkpoint(run_dir, self.step, self.state_dict())
+        return self.last_checkpoint
+
+    def at_checkpoint(self) -> bool:
+        """Whether the last checkpoint written (or resumed from) is of the current step."""
+        last = self.last_checkpoint
+        return last is not None and int(last.stem.split("-")[-1]) == self.step
+
+    def restore(
+        self, run_dir: Path | None, loaded: tuple[dict[str, Any], Path] | None = None
+    ) -> None:
+        """Continue from the newest readable checkpoint of ``run_dir`` (or ``loaded``, one
+        already read by :func:`load_latest`, with its file); newer, unreadable ones are set
+        aside (:func:`quarantine_newer`)."""
+        if run_dir is None:
+            raise ConfigError("resuming needs the run directory (--out or --resume DIR)")
+        state, path = load_latest(run_dir) if loaded is None else loaded
+        quarantine_newer(run_dir, path)
+        self.last_checkpoint = path
+        self.learner.load_state_dict(state["learner"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.rng.bit_generator.state = state["rng"]
+        self.step = int(state["step"])
+        self.train_returns = list(state["train_returns"])
+        # An end-of-run row off the eval grid is superseded by the continued run's rows.
+        every = self.config.eval_every
+        self.metrics = [m for m in state["metrics"] if int(m["step"]) % every == 0]
+        self.elapsed = float(state["elapsed"])
+        self.stats = HostStats(dict(state["host_stats"]), float(state["stat_weight"]))
+        self._replay_episode(state["episode"], state["obs"])
