@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -71,10 +73,17 @@ def test_flops_match_torch_flop_counter(algo: str) -> None:
         (lambda: learner.update_actor(batch), actor_update_flops(shapes)),
         (lambda: acting.explore_action(learner, batch.obs[0]), acting_flops(shapes)),
     ]
+
+    # A 1-wide output layer's input gradient is the broadcast product g * w^T (nets.py), the
+    # K = 1 matmul it replaces: count it as that matmul, 2 FLOPs per multiply-add.
+    def outer(a: Any, b: Any = None, *_: Any, out_shape: Any = None, **__: Any) -> int:
+        is_outer = isinstance(b, torch.Size) and len(a) == len(b) == 3 and a[-1] == b[-2] == 1
+        return 2 * math.prod(out_shape) if is_outer else 0
+
     for run, expected in cases:
-        with FlopCounterMode(display=False) as counter:
+        with FlopCounterMode(display=False, custom_mapping={torch.ops.aten.mul: outer}) as c:
             run()
-        assert counter.get_total_flops() == expected
+        assert c.get_total_flops() == expected
 
 
 def test_bench_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -44,25 +44,6 @@ def _bf16_pair() -> tuple[EnsembleLearner, EnsembleLearner]:
     return learner("float32"), learner("bfloat16")
 
 
-def test_bfloat16_runs_only_the_hidden_matmul_in_bfloat16() -> None:
-    from torch.utils._python_dispatch import TorchDispatchMode
-
-    seen: list[tuple[str, torch.dtype]] = []
-
-    class Record(TorchDispatchMode):
-        def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
-            if func.__name__.startswith(("bmm", "baddbmm")):
-                seen.append((func.__name__, args[1].dtype))
-            return func(*args, **(kwargs or {}))
-
-    _, low = _bf16_pair()
-    with Record():
-        q = low.critic(torch.randn(4, 3), torch.rand(2, 4, 2))
-    assert q.dtype == torch.float32
-    # three layers: 3+2 -> 32 (float32), 32 -> 32 (bfloat16), 32 -> 1 (float32)
-    assert [d for _, d in seen] == [torch.float32, torch.bfloat16, torch.float32]
-
-
 def test_bfloat16_matches_float32_to_bfloat16_rounding() -> None:
     full, low = _bf16_pair()  # same seed: identical float32 weights
     for a, b in zip(full.critic.parameters(), low.critic.parameters(), strict=True):

@@ -34,7 +34,6 @@ RESUMABLE_CHANGES = frozenset(
         "checkpoint_every",
         "compile",
         "threads",
-        "matmul_dtype",
     }
 )
 
@@ -102,6 +101,10 @@ def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> T
         loaded = None
         if run_dir is not None:
             loaded = _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
+        if loaded is not None and resolved.matmul_dtype == "auto":
+            # A resumed run keeps the precision it was started with.
+            saved_dtype = loaded[0]["config"].get("matmul_dtype", "float32")
+            resolved = dataclasses.replace(resolved, matmul_dtype=saved_dtype)
         # Build everything (env, networks, replay) before touching the run directory, so that
         # a config that fails here leaves an existing run as it was (and creates no directory).
         trainer = Trainer(resolved, resume=resume, resume_state=loaded)
@@ -167,6 +170,8 @@ def _clear_run(run_dir: Path) -> None:
 
 def _check_same_run(saved: Config, new: Config) -> None:
     a, b = dataclasses.asdict(saved), dataclasses.asdict(new)
+    if b["matmul_dtype"] == "auto":  # auto on resume: keep the run's precision
+        b["matmul_dtype"] = a["matmul_dtype"]
     changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_CHANGES)
     if changed:
         details = ", ".join(f"{k}: {a[k]!r} -> {b[k]!r}" for k in changed)

@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import torch
 
@@ -35,6 +35,7 @@ from idsrl.flops import (
     env_step_flops,
 )
 from idsrl.io import atomic_write_bytes
+from idsrl.nets import _onednn_bf16
 from idsrl.resources import synchronize
 
 # --- the machine's matmul rate --------------------------------------------------------------
@@ -55,21 +56,27 @@ class MatmulProbe:
         width: int,
         device: torch.device,
         dtype: torch.dtype = torch.float32,
+        implicit: bool = False,
     ) -> None:
+        """``dtype`` the tensors' precision; ``implicit``: float32 tensors multiplied at
+        oneDNN's bfloat16 precision (how the learner runs bfloat16 on such CPUs)."""
         g = torch.Generator(device=device).manual_seed(0)
         self.x = torch.randn(members, rows, width, generator=g, device=device).to(dtype)
         self.w = torch.randn(members, width, width, generator=g, device=device).to(dtype)
         self.flops = 2.0 * members * rows * width * width
         self.device = device
+        self.implicit = implicit
         self.times: list[float] = []
         for _ in range(2):  # first-call costs
-            torch.bmm(self.x, self.w)
+            self.sample()
+        self.times.clear()
 
     def sample(self) -> None:
-        synchronize(self.device)
-        tick = time.perf_counter()
-        torch.bmm(self.x, self.w)
-        synchronize(self.device)
+        with _onednn_bf16(self.implicit):
+            synchronize(self.device)
+            tick = time.perf_counter()
+            torch.bmm(self.x, self.w)
+            synchronize(self.device)
         self.times.append(time.perf_counter() - tick)
 
     @property
@@ -116,12 +123,14 @@ class BenchArgs:
     """torch intra-op threads for the whole benchmark (0: leave torch's default)."""
     compile: bool = False
     """Benchmark with the learner's torch.compile path (Config.compile)."""
-    matmul_dtype: Literal["float32", "bfloat16"] = "float32"
-    """Precision of the hidden-to-hidden matmuls (Config.matmul_dtype); the matmul rate is
-    then measured in that precision too."""
+    matmul_dtype: tuple[Literal["auto", "float32", "bfloat16"], ...] = ("float32",)
+    """Precision(s) of the matrix products (Config.matmul_dtype). With several (e.g.
+    'float32 bfloat16') every algorithm runs one trainer per precision, in alternating
+    blocks, and the ratio of each to the first is printed (median and range over the
+    rounds). Each row's matmul rate is measured in its own precision."""
     rounds: int = 5
-    """idsrl SAC and Stable-Baselines3 SAC alternate this many blocks of ``steps`` steps each
-    (only when both run); the other algorithms run one block."""
+    """Alternating blocks of ``steps`` steps: the precisions of one algorithm, and idsrl SAC
+    with Stable-Baselines3 SAC; an algorithm with neither runs one block."""
     sb3: bool = True
     """Also time Stable-Baselines3 SAC on the same task and settings when it is installed."""
     json: Path | None = None
@@ -136,7 +145,7 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
         hidden_sizes=args.hidden_sizes, batch_size=args.batch_size, learning_starts=args.fill,
         steps=total + 1, buffer_size=max(total, args.batch_size), progress=False,
         tensorboard=False, compile=args.compile, threads=args.threads,
-        matmul_dtype=args.matmul_dtype,
+        matmul_dtype=args.matmul_dtype[0],
     )  # fmt: skip
     return resolve(dataclasses.replace(config, **changes))
 
@@ -159,8 +168,11 @@ class AlgoTimer:
         obs_dim, act_dim = env_dims(trainer.env)
         self.shapes = Shapes.of(trainer.config, obs_dim, act_dim)
         width = max(args.hidden_sizes)
-        dtype = getattr(torch, trainer.config.matmul_dtype)
-        self.probe = MatmulProbe(self.shapes.critics, args.batch_size, width, trainer.device, dtype)
+        self.matmul_dtype = trainer.config.matmul_dtype  # resolved ("auto" never)
+        mode = trainer.learner.critic.net.precision_mode()
+        dtype = torch.bfloat16 if mode == "explicit" else torch.float32
+        self.probe = MatmulProbe(self.shapes.critics, args.batch_size, width, trainer.device,
+                                 dtype, implicit=mode == "implicit")  # fmt: skip
         self.steps = self.critic_updates = 0
         self.elapsed = self.env_time = self.update_time = 0.0
         self.block_rates: list[float] = []
@@ -195,6 +207,7 @@ class AlgoTimer:
         achieved = flops * steps_per_s
         return {
             "algo": self.algo,
+            "matmul_dtype": self.matmul_dtype,
             "steps_per_s": steps_per_s,
             "steps": steps,
             "block_steps_per_s": self.block_rates,
@@ -218,19 +231,61 @@ def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
     return timer.row()
 
 
+class Timer(Protocol):
+    """What :func:`bench_rounds` alternates: blocks of training steps, then a result row."""
+
+    def run(self, steps: int) -> float: ...
+
+    def row(self) -> dict[str, Any]: ...
+
+
+def bench_rounds(
+    args: BenchArgs, algo: Algo, peer: Timer | None = None
+) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """``algo`` in every precision of ``args.matmul_dtype`` (and ``peer``, e.g. SB3's SAC),
+    in ``args.rounds`` alternating blocks of ``args.steps`` steps (one block when there is
+    nothing to alternate with).
+
+    Alternating in one process puts all of them under the same machine load, block by block;
+    each ratio is the median of the per-round ratios (a shared machine's load moves by tens
+    of percent within seconds, which single blocks would inherit). Returns the rows (the
+    second and later precisions carry ``ratio_to_first`` and ``round_ratios``) and the peer's
+    row, which carries ``idsrl_sac_ratio`` against the first precision.
+    """
+    timers = [AlgoTimer(args, algo, matmul_dtype=d) for d in args.matmul_dtype]
+    rounds = args.rounds if len(timers) > 1 or peer is not None else 1
+    rates: list[list[float]] = []
+    peer_ratios: list[float] = []
+    for _ in range(rounds):
+        rates.append([t.run(args.steps) for t in timers])
+        if peer is not None:
+            peer_ratios.append(rates[-1][0] / peer.run(args.steps))
+    rows = [t.row() for t in timers]
+    for i, row in enumerate(rows[1:], start=1):
+        ratios = [r[i] / r[0] for r in rates]
+        row["round_ratios"] = ratios
+        row["ratio_to_first"] = statistics.median(ratios)
+    peer_row = None
+    if peer is not None:
+        peer_row = peer.row()
+        peer_row["round_ratios"] = peer_ratios
+        peer_row["idsrl_sac_ratio"] = statistics.median(peer_ratios)
+    return rows, peer_row
+
+
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """The printed table: one line per algorithm."""
     head = (
-        f"{'algo':<10} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} {'GFLOP/s':>8} "
+        f"{'algo':<10} {'dtype':<8} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} {'GFLOP/s':>8} "
         f"{'matmul GFLOP/s':>14} {'fraction':>8} {'env+act ms':>10} {'update ms':>9}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
         if "flops_per_step" not in r:
-            lines.append(f"{r['algo']:<10} {r['steps_per_s']:>8.2f}")
+            lines.append(f"{r['algo']:<10} {'float32':<8} {r['steps_per_s']:>8.2f}")
             continue
         lines.append(
-            f"{r['algo']:<10} {r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
+            f"{r['algo']:<10} {r['matmul_dtype']:<8} {r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
             f"{r['flops_per_step'] / 1e9:>10.3f} {r['achieved_gflops']:>8.1f} "
             f"{r['matmul_gflops']:>14.1f} {r['fraction_of_matmul']:>8.1%} "
             f"{r['env_and_acting_s_per_step'] * 1e3:>10.2f} {r['update_s_per_step'] * 1e3:>9.1f}"
@@ -254,35 +309,46 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     peer: dict[str, Any] | None = None
     for algo in args.algos:
-        if algo == "sac" and paired:
-            sac, peer = bench_sb3.paired_sac_sb3(args)
-            rows.append(sac)
-        else:
-            rows.append(bench_algo(args, algo))
+        sb3 = bench_sb3.SB3Timer(args) if algo == "sac" and paired else None
+        algo_rows, algo_peer = bench_rounds(args, algo, sb3)
+        rows += algo_rows
+        peer = algo_peer or peer
     if args.sb3 and not paired:
         peer = bench_sb3.bench_sb3(args)
+    several = len(args.matmul_dtype) > 1
     settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
-    settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes))
+    settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes),
+                    matmul_dtype=list(args.matmul_dtype))  # fmt: skip
     result = {
         "settings": settings,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
-        "results": {r["algo"]: r for r in rows},
+        "results": {
+            (f"{r['algo']}/{r['matmul_dtype']}" if several else r["algo"]): r for r in rows
+        },
         "sb3_sac": peer,
     }
     print(format_table(rows + ([peer] if peer is not None else [])))
+    for r in rows:
+        if "ratio_to_first" in r:
+            q = r["round_ratios"]
+            print(
+                f"{r['algo']} {r['matmul_dtype']} / {args.matmul_dtype[0]} steps/s: "
+                f"{r['ratio_to_first']:.2f} (median of {len(q)} alternating rounds of "
+                f"{args.steps} steps; min {min(q):.2f}, max {max(q):.2f})"
+            )
     if peer is not None and "idsrl_sac_ratio" in peer:
-        r = peer["round_ratios"]
+        q = peer["round_ratios"]
         print(
             f"idsrl sac / Stable-Baselines3 SAC steps/s: {peer['idsrl_sac_ratio']:.2f} "
-            f"(median of {len(r)} alternating rounds of {args.steps} steps; "
-            f"min {min(r):.2f}, max {max(r):.2f})"
-            + (
-                "; idsrl's hidden matmuls in bfloat16, SB3 in float32"
-                if args.matmul_dtype != "float32"
-                else ""
-            )
+            f"(median of {len(q)} alternating rounds of {args.steps} steps; "
+            f"min {min(q):.2f}, max {max(q):.2f}; idsrl in {rows_dtype(rows, 'sac')})"
         )
     if args.json is not None:
         atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
     return result
+
+
+def rows_dtype(rows: Sequence[dict[str, Any]], algo: str) -> str:
+    """The precision of ``algo``'s first row (the one SB3 is paired with)."""
+    return next((str(r["matmul_dtype"]) for r in rows if r["algo"] == algo), "float32")

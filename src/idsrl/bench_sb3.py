@@ -7,11 +7,10 @@ both see the same machine load.
 
 from __future__ import annotations
 
-import statistics
 import time
 from typing import Any
 
-from idsrl.bench import AlgoTimer, BenchArgs, bench_config
+from idsrl.bench import BenchArgs, bench_config, bench_rounds
 from idsrl.envs import build_env
 from idsrl.resources import resolve_device, synchronize
 
@@ -79,17 +78,8 @@ def bench_sb3(args: BenchArgs) -> dict[str, Any] | None:
 
 
 def paired_sac_sb3(args: BenchArgs) -> tuple[dict[str, Any], dict[str, Any]]:
-    """idsrl SAC and SB3 SAC in ``args.rounds`` alternating blocks of ``args.steps`` steps.
-
-    Alternating the two in one process puts them under the same machine load block by
-    block; the ratio is the median of the per-round ratios (a shared machine's load moves
-    by tens of percent within seconds, which a single block of each would inherit).
-    """
-    ours, theirs = AlgoTimer(args, "sac"), SB3Timer(args)
-    ratios = []
-    for _ in range(args.rounds):
-        ratios.append(ours.run(args.steps) / theirs.run(args.steps))
-    peer = theirs.row()
-    peer["round_ratios"] = ratios
-    peer["idsrl_sac_ratio"] = statistics.median(ratios)
-    return ours.row(), peer
+    """idsrl SAC and SB3 SAC in ``args.rounds`` alternating blocks of ``args.steps`` steps
+    (:func:`idsrl.bench.bench_rounds`); returns idsrl's first-precision row and SB3's."""
+    rows, peer = bench_rounds(args, "sac", SB3Timer(args))
+    assert peer is not None
+    return rows[0], peer

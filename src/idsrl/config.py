@@ -86,13 +86,16 @@ class Config:
     threads: int = 0
     """torch intra-op CPU threads (torch.set_num_threads) for the run; 0 leaves torch's
     default. On a CPU shared with other jobs, 1 is much faster (docs/performance.md)."""
-    matmul_dtype: Literal["float32", "bfloat16"] = "float32"
-    """Precision of the matrix products between hidden layers, where nearly all the FLOPs are.
-    'bfloat16' keeps the weights, gradients' accumulation, optimizer, first and output layers
-    in float32 and runs only the hidden-to-hidden layers in bfloat16 (float32 accumulation):
-    ~4x faster matmuls on CPUs with AMX (Intel Sapphire Rapids and later) and on GPUs with
-    bf16 tensor cores, slower on CPUs without bf16 units. Results differ from float32 at
-    bfloat16 rounding (~3 significant digits); docs/performance.md."""
+    matmul_dtype: Literal["auto", "float32", "bfloat16"] = "float32"
+    """Precision of the matrix products, where nearly all the FLOPs are. 'bfloat16': products
+    of bfloat16-rounded inputs with float32 accumulation, while the weights, their gradients,
+    the optimizer, losses and targets stay float32 (on a CPU with AMX or AVX512-BF16 through
+    oneDNN's bfloat16 mode for float32 matmuls; on CUDA with bfloat16 copies of the weights
+    cast once per optimizer step). 'auto': bfloat16 on CPUs with AMX or AVX512-BF16 and on
+    CUDA GPUs of compute capability >= 8.0, float32 elsewhere; config.json records the
+    resolved value and a resumed run keeps it. Results differ from float32 at bfloat16
+    rounding (~3 significant digits); docs/performance.md has the speed and the learning
+    check."""
 
     # --- ensemble (SPEC §1) -------------------------------------------------------------
     num_members: int | None = None

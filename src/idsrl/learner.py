@@ -18,6 +18,7 @@ from idsrl import formulas as fm
 from idsrl.buffer import Batch, ReplayBuffer
 from idsrl.config import Config
 from idsrl.nets import EnsembleActor, EnsembleCritic, polyak_update
+from idsrl.resources import resolve_matmul_dtype
 
 _CPU_FUSED_ADAM = tuple(int(v) for v in torch.__version__.split(".")[:2]) >= (2, 4)
 
@@ -61,11 +62,15 @@ class EnsembleLearner:
         )
         init = torch.Generator().manual_seed(config.seed)
         hidden = config.hidden_sizes
-        low: torch.dtype = getattr(torch, config.matmul_dtype)
+        low: torch.dtype = getattr(torch, resolve_matmul_dtype(config.matmul_dtype, device))
         e = self.num_critics
-        self.actor = EnsembleActor(self.n, obs_dim, act_dim, hidden, init, low).to(device)
-        self.critic = EnsembleCritic(e, obs_dim, act_dim, hidden, init, low).to(device)
-        self.target_critic = EnsembleCritic(e, obs_dim, act_dim, hidden, None, low).to(device)
+        ref = config.compile  # torch.compile traces the plain-autograd forward
+        self.actor = EnsembleActor(self.n, obs_dim, act_dim, hidden, init, low, ref).to(device)
+        self.critic = EnsembleCritic(e, obs_dim, act_dim, hidden, init, low, True, ref).to(device)
+        # No bfloat16 shadow for the target critics: Polyak changes them every critic update
+        # and the ensemble target uses a subset of them, cast on the fly.
+        self.target_critic = EnsembleCritic(e, obs_dim, act_dim, hidden, None, low, False,
+                                            ref).to(device)  # fmt: skip
         self.target_critic.load_state_dict(self.critic.state_dict())
         self.target_critic.requires_grad_(False)
         self.log_alpha = torch.full(
@@ -170,6 +175,7 @@ class EnsembleLearner:
         self.critic_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.critic_opt.step()
+        self.critic.net.refresh_shadow()
         polyak_update(
             self.target_critic.net.flat_parameters(), self.critic.net.flat_parameters(), c.tau
         )
@@ -190,20 +196,15 @@ class EnsembleLearner:
         c = self.config
         assert c.loss_normalization is not None
         a, _, log_pi, _, _ = self.sample_actions(batch.obs)
-        frozen = self.critic.net.frozen_parameters()
         if c.actor_q == "own":
             own_a = a.unsqueeze(1).expand(-1, self.per, -1, -1).reshape(self.num_critics, -1,
                                                                         self.act_dim)  # fmt: skip
-            q = self._critic_fn(batch.obs, own_a, params=frozen).view(self.n, self.per, -1).amin(1)
+            q = self._critic_fn(batch.obs, own_a, frozen=True).view(self.n, self.per, -1).amin(1)
         else:
             batch_size = batch.obs.shape[0]
             all_a = a.reshape(1, self.n * batch_size, self.act_dim).expand(self.num_critics, -1, -1)
             obs = batch.obs.repeat(self.n, 1).unsqueeze(0)
-            q = (
-                self._critic_fn(obs, all_a, params=frozen)
-                .view(self.num_critics, self.n, -1)
-                .mean(0)
-            )
+            q = self._critic_fn(obs, all_a, frozen=True).view(self.num_critics, self.n, -1).mean(0)
         alpha = self.log_alpha.detach().exp()
         loss = fm.actor_loss(log_pi, q, alpha, batch.mask, c.loss_normalization)
         a_loss = fm.temperature_loss(
@@ -215,6 +216,7 @@ class EnsembleLearner:
         self.alpha_opt.zero_grad(set_to_none=True)
         (loss + a_loss).backward()
         self.actor_opt.step()
+        self.actor.net.refresh_shadow()
         self.alpha_opt.step()
         self.stats.actor_loss += loss.detach()
         self.stats.alpha_loss += a_loss.detach()

@@ -1,16 +1,158 @@
-"""Ensembles of MLPs with a leading member axis: one batched matmul per layer for all members."""
+"""Ensembles of MLPs with a leading member axis: one batched matmul per layer for all members.
+
+The forward and backward passes of a whole ReLU stack are one autograd function
+(:class:`_StackFunction`) with a hand-written backward, so that the precision of every
+matrix product, the buffers and the skinny products are chosen here rather than by autograd:
+
+- ``matmul_dtype`` float32: every layer in float32. ReLU's backward runs in place on the
+  gradient buffer this function owns, and a 1-wide output layer's input gradient is an
+  elementwise product, not a ``K = 1`` outer-product ``bmm`` (slow in MKL).
+- ``matmul_dtype`` bfloat16 has two implementations, by device:
+
+  - on a CPU with oneDNN bfloat16 support (AMX or AVX512-BF16), *implicit*: every tensor
+    stays float32 and every product of this function runs under oneDNN's bfloat16 precision
+    for float32 matmuls (``torch.backends.mkldnn.matmul.fp32_precision = "bf16"``, set only
+    inside this function's forward and backward): the inputs of each product are rounded to
+    bfloat16, products and accumulation are float32, the result is float32. oneDNN rounds
+    while it packs the operands, so no cast is a separate pass over memory. Measured faster
+    than the explicit path on this project's AMX CPU (docs/performance.md).
+  - elsewhere (CUDA), *explicit*: every layer but the output layer multiplies bfloat16
+    tensors, with bfloat16 activations (ReLU and its backward included); the output layer
+    and its accumulation stay float32. The bfloat16 weights are *shadows*, cast once per
+    optimizer step (:meth:`EnsembleMLP.refresh_shadow`, which the learner calls after every
+    ``step()``), not on every forward.
+
+  Either way the master weights, their gradients, the optimizer state, losses and targets
+  are float32.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.autograd.function import once_differentiable
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+_threshold_backward_ = torch.ops.aten.threshold_backward.grad_input
+
+
+@functools.cache
+def onednn_bf16_available() -> bool:
+    """Whether float32 matmuls on this CPU can run at oneDNN's bfloat16 precision."""
+    try:
+        _ = torch.backends.mkldnn.matmul.fp32_precision  # type: ignore[attr-defined]  # torch >= 2.9
+        return bool(torch.backends.mkldnn.is_available()) and bool(
+            torch.ops.mkldnn._is_mkldnn_bf16_supported()
+        )
+    except (AttributeError, RuntimeError):
+        return False
+
+
+@contextlib.contextmanager
+def _onednn_bf16(enabled: bool) -> Iterator[None]:
+    """Float32 matmuls at oneDNN's bfloat16 precision inside the block (when ``enabled``)."""
+    if not enabled:
+        yield
+        return
+    matmul = torch.backends.mkldnn.matmul  # type: ignore[attr-defined]
+    previous = matmul.fp32_precision
+    matmul.fp32_precision = "bf16"
+    try:
+        yield
+    finally:
+        matmul.fp32_precision = previous
+
+
+def _input_grad(g: Tensor, w: Tensor, dtype: torch.dtype) -> Tensor:
+    """``g @ w^T`` in ``dtype``: the gradient of a layer ``x @ w`` with respect to ``x``.
+
+    For a 1-wide layer (``w`` ``[E, in, 1]``) it is the broadcast product ``g * w^T``, one
+    elementwise pass that also casts, instead of an outer-product bmm with ``K = 1``.
+    """
+    if w.shape[-1] == 1:
+        out = torch.empty((*g.shape[:-1], w.shape[1]), dtype=dtype, device=g.device)
+        return torch.mul(g, w.transpose(1, 2), out=out)
+    grad = torch.bmm(g.to(w.dtype), w.transpose(1, 2))
+    return grad if grad.dtype == dtype else grad.to(dtype)
+
+
+class _StackFunction(torch.autograd.Function):
+    """``relu(...relu(x @ W_0 + b_0)...) @ W_last + b_last`` for ``[E, B, in]`` inputs.
+
+    ``implicit``: run the products at oneDNN's bfloat16 precision. Arguments after it: the
+    master weights, the master biases (float32, they receive the gradients), then the
+    weights and biases the products use (``layers`` each; the master tensors themselves,
+    detached, or their bfloat16 shadows for all but the last layer).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, layers: int, implicit: bool, *tensors: Tensor) -> Tensor:
+        compute_w = tensors[2 * layers : 3 * layers]
+        compute_b = tensors[3 * layers :]
+        inputs: list[Tensor] = []  # what every layer multiplied, in its own precision
+        masks: list[Tensor] = []  # every ReLU's output, in the precision it ran in
+        h = x
+        with _onednn_bf16(implicit):
+            for layer, (w, b) in enumerate(zip(compute_w, compute_b, strict=True)):
+                if h.dtype != w.dtype:
+                    h = h.to(w.dtype)
+                inputs.append(h)
+                # baddbmm (the bias enters the product's output), then the ReLU in place.
+                h = torch.baddbmm(b, h, w)
+                if layer < layers - 1:
+                    h = h.relu_()
+                    masks.append(h)
+        ctx.layers = layers
+        ctx.implicit = implicit
+        ctx.x_dtype = x.dtype
+        ctx.param_dtype = tensors[0].dtype
+        ctx.save_for_backward(*inputs, *masks, *compute_w)
+        return h
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, ...]:
+        with _onednn_bf16(ctx.implicit):
+            return _StackFunction._backward(ctx, grad_out)
+
+    @staticmethod
+    def _backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, ...]:
+        layers: int = ctx.layers
+        saved = ctx.saved_tensors
+        inputs, masks = saved[:layers], saved[layers : 2 * layers - 1]
+        compute_w = saved[2 * layers - 1 :]
+        needs = ctx.needs_input_grad
+        grad_w: list[Tensor | None] = [None] * layers
+        grad_b: list[Tensor | None] = [None] * layers
+        grad_x: Tensor | None = None
+        g = grad_out
+        for layer in reversed(range(layers)):
+            a, w = inputs[layer], compute_w[layer]
+            if g.dtype != w.dtype:
+                g = g.to(w.dtype)
+            if needs[3 + layer]:
+                gw = torch.bmm(a.transpose(1, 2), g)
+                grad_w[layer] = gw.to(ctx.param_dtype)
+            if needs[3 + layers + layer]:
+                grad_b[layer] = g.sum(1, keepdim=True).to(ctx.param_dtype)
+            if layer == 0:
+                if needs[0]:
+                    grad_x = _input_grad(g, w, ctx.x_dtype)
+                break
+            # The gradient at the previous ReLU's output, in that ReLU's precision, then its
+            # backward in place (the buffer is this function's own).
+            mask = masks[layer - 1]
+            g = _input_grad(g, w, mask.dtype)
+            _threshold_backward_(g, mask, 0, grad_input=g)
+        return (grad_x, None, None, *grad_w, *grad_b, *([None] * (2 * layers)))
 
 
 class EnsembleMLP(nn.Module):
@@ -18,11 +160,16 @@ class EnsembleMLP(nn.Module):
 
     ``forward(x)`` takes ``x`` of shape ``[E, B, in]`` (or ``[1, B, in]``, broadcast) and
     returns ``[E, B, out]``. ``index`` selects a subset of the members (the weights are
-    gathered, so only the chosen members are computed); ``params`` substitutes parameter
-    tensors (e.g. detached ones, so an actor loss does not train the critic).
-    ``matmul_dtype`` is the precision of the hidden-to-hidden layers (``Config.matmul_dtype``):
-    their inputs, weights and biases are cast to it and their outputs cast back to float32
-    before the output layer. The first and the output layer stay float32.
+    gathered, so only the chosen members are computed); ``frozen`` computes with the same
+    weights but gives them no gradient (an actor loss through the critic).
+
+    ``matmul_dtype`` (``Config.matmul_dtype``) is the precision of the products, and
+    ``implementation`` how bfloat16 is done (see the module docstring): ``"auto"`` (implicit
+    on a CPU with oneDNN bfloat16, explicit elsewhere), ``"implicit"`` or ``"explicit"``.
+    In the explicit implementation with ``shadow`` (the default) the module keeps bfloat16
+    copies of the weights and biases of every layer but the last, refreshed by
+    :meth:`refresh_shadow`; without it (the target critics, changed by Polyak steps and used
+    through member subsets) they are cast from the masters on every forward.
     """
 
     def __init__(
@@ -33,10 +180,16 @@ class EnsembleMLP(nn.Module):
         hidden: Sequence[int],
         generator: torch.Generator | None = None,
         matmul_dtype: torch.dtype = torch.float32,
+        shadow: bool = True,
+        implementation: str = "auto",
     ) -> None:
         super().__init__()
+        if implementation not in ("auto", "implicit", "explicit"):
+            raise ValueError(f"unknown bfloat16 implementation {implementation!r}")
         self.members = members
         self.matmul_dtype = matmul_dtype
+        self.implementation = implementation
+        self.layers = len(hidden) + 1
         sizes = [in_dim, *hidden, out_dim]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -49,6 +202,11 @@ class EnsembleMLP(nn.Module):
             self.biases.append(nn.Parameter(b))
         self._flat: tuple[Tensor, ...] | None = None
         self._frozen: tuple[Tensor, ...] | None = None
+        self._keep_shadow = shadow
+        self._shadow: tuple[Tensor, ...] | None = None
+        self._implicit = False
+        self.register_load_state_dict_post_hook(lambda module, _: module.refresh_shadow())
+        self.refresh_shadow()
 
     def flat_parameters(self) -> tuple[Tensor, ...]:
         """All weights, then all biases (the order of :meth:`parameters`), cached.
@@ -66,37 +224,97 @@ class EnsembleMLP(nn.Module):
             self._frozen = tuple(p.detach() for p in self.flat_parameters())
         return self._frozen
 
-    def _apply(self, fn: Any, recurse: bool = True) -> Any:
-        self._flat = self._frozen = None
-        return super()._apply(fn, recurse)
+    def precision_mode(self) -> str:
+        """``"float32"``, ``"implicit"`` or ``"explicit"`` bfloat16 on the current device."""
+        if self.matmul_dtype == torch.float32:
+            return "float32"
+        if self.implementation != "auto":
+            return self.implementation
+        on_cpu = self.weights[0].device.type == "cpu"
+        return "implicit" if on_cpu and onednn_bf16_available() else "explicit"
 
-    def forward(
-        self,
-        x: Tensor,
-        index: Tensor | None = None,
-        params: Sequence[Tensor] | None = None,
-    ) -> Tensor:
-        tensors = self.flat_parameters() if params is None else params
-        layers = len(self.weights)
-        weights, biases = tensors[:layers], tensors[layers:]
+    def _low_layer(self, layer: int) -> bool:
+        """Whether ``layer``'s products take bfloat16 tensors (explicit bfloat16 only)."""
+        return (
+            not self._implicit and self.matmul_dtype != torch.float32 and (layer < self.layers - 1)
+        )
+
+    def _cast(self, tensors: Sequence[Tensor]) -> tuple[Tensor, ...]:
+        """The weights, then the biases, the products use (explicit bfloat16: all layers
+        but the last cast; otherwise the tensors themselves)."""
+        if self.matmul_dtype == torch.float32 or self._implicit:
+            return tuple(tensors)
+        n = self.layers
+        return tuple(
+            t.to(self.matmul_dtype) if self._low_layer(i % n) else t for i, t in enumerate(tensors)
+        )
+
+    @torch.no_grad()
+    def refresh_shadow(self) -> None:
+        """Copy the master weights into their bfloat16 shadows (after every optimizer step).
+
+        A no-op in float32, in the implicit implementation and for modules without shadows.
+        Called by the learner after each ``step()`` of this module's optimizer, after loading
+        a state dict, and after moving the module (``_apply``).
+        """
+        mode = self.precision_mode()
+        self._implicit = mode == "implicit"
+        if not self._keep_shadow or mode != "explicit":
+            self._shadow = None
+            return
+        masters = self.frozen_parameters()
+        if self._shadow is None:
+            self._shadow = self._cast(masters)
+            return
+        n = self.layers
+        pairs = [(s, m) for i, (s, m) in enumerate(zip(self._shadow, masters, strict=True))
+                 if self._low_layer(i % n)]  # fmt: skip
+        torch._foreach_copy_([s for s, _ in pairs], [m for _, m in pairs])
+
+    def shadow(self) -> tuple[Tensor, ...] | None:
+        """The tensors the products use when no subset is taken (None without shadows)."""
+        return self._shadow
+
+    def _apply(self, fn: Any, recurse: bool = True) -> Any:
+        self._flat = self._frozen = self._shadow = None
+        out = super()._apply(fn, recurse)
+        self.refresh_shadow()
+        return out
+
+    def forward(self, x: Tensor, index: Tensor | None = None, frozen: bool = False) -> Tensor:
+        masters = self.frozen_parameters() if frozen else self.flat_parameters()
         members = self.members if index is None else index.shape[0]
         if x.shape[0] != members:
             x = x.expand(members, *x.shape[1:])
-        low = self.matmul_dtype
-        for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        if index is None:
+            compute = self._shadow
+            if compute is None:
+                compute = self._cast(self.frozen_parameters())
+        else:
+            masters = tuple(t[index] for t in masters)
+            compute = self._cast([t.detach() for t in masters])
+        out = _StackFunction.apply(x, self.layers, self._implicit, *masters, *compute)
+        return out
+
+    def reference_forward(
+        self, x: Tensor, index: Tensor | None = None, frozen: bool = False
+    ) -> Tensor:
+        """The same function as :meth:`forward` through plain autograd ops, casting on every
+        call (the explicit bfloat16 numerics, whatever the device): the path ``torch.compile``
+        traces (``Config.compile``) and the tests' oracle."""
+        tensors = self.frozen_parameters() if frozen else self.flat_parameters()
+        members = self.members if index is None else index.shape[0]
+        if x.shape[0] != members:
+            x = x.expand(members, *x.shape[1:])
+        n = self.layers
+        for layer, (w, b) in enumerate(zip(tensors[:n], tensors[n:], strict=True)):
             if index is not None:
                 w, b = w[index], b[index]
-            if low != w.dtype and 0 < layer < layers - 1:
-                # Autograd casts the gradients back, so the float32 weights train as usual.
-                x, w, b = x.to(low), w.to(low), b.to(low)
-            elif x.dtype != w.dtype:
-                x = x.to(w.dtype)
-            # baddbmm (the bias enters the matmul's output pass), then the ReLU in place on
-            # its fresh output: one buffer per layer (docs/performance.md). Autograd-safe:
-            # baddbmm's backward needs its inputs, not its output, and ReLU's only its output.
-            x = torch.baddbmm(b, x, w)
-            if layer < layers - 1:
-                x = x.relu_()
+            if self.matmul_dtype != torch.float32 and layer < n - 1:
+                w, b = w.to(self.matmul_dtype), b.to(self.matmul_dtype)
+            x = torch.baddbmm(b, x.to(w.dtype), w)
+            if layer < n - 1:
+                x = torch.relu(x)
         return x
 
 
@@ -111,16 +329,18 @@ class EnsembleActor(nn.Module):
         hidden: Sequence[int],
         generator: torch.Generator | None = None,
         matmul_dtype: torch.dtype = torch.float32,
+        reference: bool = False,
     ) -> None:
         super().__init__()
         self.act_dim = act_dim
         self.net = EnsembleMLP(members, obs_dim, 2 * act_dim, hidden, generator, matmul_dtype)
+        self._forward = self.net.reference_forward if reference else self.net
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``obs`` ``[B, obs]`` or ``[N, B, obs]`` -> ``(mean, log_std)``, each ``[N, B, A]``."""
         if obs.dim() == 2:
             obs = obs.unsqueeze(0)
-        out = self.net(obs)
+        out = self._forward(obs)
         mean, log_std = out.split(self.act_dim, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
@@ -136,22 +356,23 @@ class EnsembleCritic(nn.Module):
         hidden: Sequence[int],
         generator: torch.Generator | None = None,
         matmul_dtype: torch.dtype = torch.float32,
+        shadow: bool = True,
+        reference: bool = False,
     ) -> None:
         super().__init__()
-        self.net = EnsembleMLP(critics, obs_dim + act_dim, 1, hidden, generator, matmul_dtype)
+        self.net = EnsembleMLP(
+            critics, obs_dim + act_dim, 1, hidden, generator, matmul_dtype, shadow
+        )
+        self._forward = self.net.reference_forward if reference else self.net
 
     def forward(
-        self,
-        obs: Tensor,
-        act: Tensor,
-        index: Tensor | None = None,
-        params: Sequence[Tensor] | None = None,
+        self, obs: Tensor, act: Tensor, index: Tensor | None = None, frozen: bool = False
     ) -> Tensor:
         """``obs`` ``[B, obs]`` or ``[E, B, obs]``; ``act`` ``[E, B, A]`` -> Q ``[E, B]``."""
         if obs.dim() == 2:
             obs = obs.unsqueeze(0)
         obs = obs.expand(act.shape[0], *obs.shape[1:])
-        return self.net(torch.cat([obs, act], dim=-1), index, params).squeeze(-1)
+        return self._forward(torch.cat([obs, act], dim=-1), index, frozen).squeeze(-1)
 
 
 @torch.no_grad()

@@ -10,6 +10,7 @@ memory (:mod:`idsrl.resources`). The loop owns no file format and no formula.
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import time
 from pathlib import Path
@@ -27,7 +28,13 @@ from idsrl.evaluation import HostStats, evaluate_policy, greedy_policy, metrics_
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.learner import EnsembleLearner
 from idsrl.records import Records
-from idsrl.resources import check_memory, resolve_device, set_threads, warn_if_cpu_shared
+from idsrl.resources import (
+    check_memory,
+    resolve_device,
+    resolve_matmul_dtype,
+    set_threads,
+    warn_if_cpu_shared,
+)
 from idsrl.runstate import EpisodeState, RunState
 
 DRAIN_EVERY = 1000  # host sync of the learner's running sums, and the non-finite check
@@ -51,8 +58,10 @@ class Trainer:
         """``resume_state``: a checkpoint already read by :func:`load_latest` (and the file it
         came from), so that a resume reads it only once."""
         config = resolve(config)
-        self.config = config
         self.device = resolve_device(config.device)
+        # config.json and the checkpoints record the precision actually used, never "auto".
+        dtype = resolve_matmul_dtype(config.matmul_dtype, self.device)
+        self.config = config = dataclasses.replace(config, matmul_dtype=dtype)  # type: ignore[arg-type]
         set_threads(config)
         warn_if_cpu_shared(config, self.device)
         self.run_dir = None if config.out is None else Path(config.out)
