@@ -137,6 +137,12 @@ class BenchArgs:
     """Write the results as JSON to this file."""
 
 
+def matmul_dtypes(args: BenchArgs) -> tuple[str, ...]:
+    """``args.matmul_dtype`` as a tuple (the Python API may give one string)."""
+    value: Any = args.matmul_dtype
+    return (value,) if isinstance(value, str) else tuple(value)
+
+
 def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
     """The training config the benchmark runs for ``algo`` (``changes``: further fields)."""
     total = args.fill + args.warmup + args.steps
@@ -145,7 +151,7 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
         hidden_sizes=args.hidden_sizes, batch_size=args.batch_size, learning_starts=args.fill,
         steps=total + 1, buffer_size=max(total, args.batch_size), progress=False,
         tensorboard=False, compile=args.compile, threads=args.threads,
-        matmul_dtype=args.matmul_dtype[0],
+        matmul_dtype=matmul_dtypes(args)[0],  # type: ignore[arg-type]
     )  # fmt: skip
     return resolve(dataclasses.replace(config, **changes))
 
@@ -252,7 +258,7 @@ def bench_rounds(
     second and later precisions carry ``ratio_to_first`` and ``round_ratios``) and the peer's
     row, which carries ``idsrl_sac_ratio`` against the first precision.
     """
-    timers = [AlgoTimer(args, algo, matmul_dtype=d) for d in args.matmul_dtype]
+    timers = [AlgoTimer(args, algo, matmul_dtype=d) for d in matmul_dtypes(args)]
     rounds = args.rounds if len(timers) > 1 or peer is not None else 1
     rates: list[list[float]] = []
     peer_ratios: list[float] = []
@@ -315,10 +321,10 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
         peer = algo_peer or peer
     if args.sb3 and not paired:
         peer = bench_sb3.bench_sb3(args)
-    several = len(args.matmul_dtype) > 1
+    several = len(matmul_dtypes(args)) > 1
     settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
     settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes),
-                    matmul_dtype=list(args.matmul_dtype))  # fmt: skip
+                    matmul_dtype=list(matmul_dtypes(args)))  # fmt: skip
     result = {
         "settings": settings,
         "torch": torch.__version__,
@@ -333,7 +339,7 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
         if "ratio_to_first" in r:
             q = r["round_ratios"]
             print(
-                f"{r['algo']} {r['matmul_dtype']} / {args.matmul_dtype[0]} steps/s: "
+                f"{r['algo']} {r['matmul_dtype']} / {rows[0]['matmul_dtype']} steps/s: "
                 f"{r['ratio_to_first']:.2f} (median of {len(q)} alternating rounds of "
                 f"{args.steps} steps; min {min(q):.2f}, max {max(q):.2f})"
             )

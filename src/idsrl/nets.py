@@ -100,16 +100,19 @@ class _StackFunction(torch.autograd.Function):
         inputs: list[Tensor] = []  # what every layer multiplied, in its own precision
         masks: list[Tensor] = []  # every ReLU's output, in the precision it ran in
         h = x
-        with _onednn_bf16(implicit):
-            for layer, (w, b) in enumerate(zip(compute_w, compute_b, strict=True)):
-                if h.dtype != w.dtype:
-                    h = h.to(w.dtype)
-                inputs.append(h)
-                # baddbmm (the bias enters the product's output), then the ReLU in place.
-                h = torch.baddbmm(b, h, w)
-                if layer < layers - 1:
-                    h = h.relu_()
-                    masks.append(h)
+        for layer, (w, b) in enumerate(zip(compute_w, compute_b, strict=True)):
+            if h.dtype != w.dtype:
+                h = h.to(w.dtype)
+            inputs.append(h)
+            # float32 tensors: bmm then the bias in place, measured 4% faster per ids step
+            # than baddbmm (its broadcast copy of the bias into the fresh output costs a
+            # pass). bfloat16 tensors: baddbmm, which adds the bias before the one rounding.
+            with _onednn_bf16(implicit):
+                full = w.dtype == torch.float32
+                h = torch.bmm(h, w).add_(b) if full else torch.baddbmm(b, h, w)
+            if layer < layers - 1:
+                h = h.relu_()
+                masks.append(h)
         ctx.layers = layers
         ctx.implicit = implicit
         ctx.x_dtype = x.dtype
