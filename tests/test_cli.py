@@ -105,3 +105,30 @@ def test_plot_aggregates_seeds(tmp_path: Path, capsys: pytest.CaptureFixture[str
     png = tmp_path / "curves.png"
     assert main(["plot", "--runs", *runs, "--out", str(png)]) == 0
     assert png.stat().st_size > 1000
+
+
+def test_plot_groups_by_config_fields(tmp_path: Path) -> None:
+    import json
+
+    from idsrl.errors import ConfigError
+    from idsrl.plot import aggregate, read_run
+
+    runs = []
+    for i, dtype in enumerate(["float32", "float32", "bfloat16"]):
+        run = tmp_path / f"r{i}"
+        run.mkdir()
+        config = {"algo": "ids", "env": "Hopper-v5", "matmul_dtype": dtype, "sparsity": None}
+        (run / "config.json").write_text(json.dumps({"config": config}))
+        (run / "metrics.csv").write_text(f"step,eval_return_mean\n10,{i}\n20,{2 * i}\n")
+        runs.append(run)
+    fields = ("algo", "matmul_dtype")
+    loaded = [read_run(r, "eval_return_mean", fields) for r in runs]
+    curves = {c.label: c for c in aggregate([(lab, s, v) for lab, _, s, v in loaded])}
+    assert sorted(curves) == ["ids bfloat16", "ids float32"]
+    assert curves["ids float32"].runs == 2 and curves["ids float32"].mean.tolist() == [0.5, 1.0]
+    assert [c.label for c in aggregate([(lab, s, v) for lab, _, s, v in
+                                        [read_run(r, "eval_return_mean") for r in runs]])] == [
+        "ids"
+    ]  # fmt: skip
+    with pytest.raises(ConfigError, match="no field 'nope'"):
+        read_run(runs[0], "eval_return_mean", ("nope",))

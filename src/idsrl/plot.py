@@ -26,6 +26,9 @@ class PlotArgs:
     """metrics.csv column on the y axis (e.g. eval_dense_return_mean, utd)."""
     title: str | None = None
     """Figure title (default: the env id)."""
+    group_by: tuple[str, ...] = ("algo",)
+    """config.json fields whose values name a group (one line each), e.g. 'algo
+    matmul_dtype' to compare precisions; a sparse run's label gets ' (sparse)'."""
 
 
 @dataclass
@@ -39,8 +42,11 @@ class Curve:
     runs: int
 
 
-def read_run(run_dir: Path, metric: str) -> tuple[str, str, np.ndarray, np.ndarray]:
-    """``(group label, env id, steps, values)`` of one run directory."""
+def read_run(
+    run_dir: Path, metric: str, group_by: tuple[str, ...] = ("algo",)
+) -> tuple[str, str, np.ndarray, np.ndarray]:
+    """``(group label, env id, steps, values)`` of one run directory; the label joins the
+    run's ``group_by`` config fields."""
     metrics = Path(run_dir) / "metrics.csv"
     if not metrics.is_file():
         raise ConfigError(f"{run_dir} has no metrics.csv")
@@ -53,8 +59,11 @@ def read_run(run_dir: Path, metric: str) -> tuple[str, str, np.ndarray, np.ndarr
     if config_file.is_file():
         config = json.loads(config_file.read_text())["config"]
         env = config["env"]
-        label = config["algo"] + (" (sparse)" if config.get("sparsity") or
-                                  config.get("sparse_threshold") is not None else "")  # fmt: skip
+        unknown = [k for k in group_by if k not in config]
+        if unknown:
+            raise ConfigError(f"config.json of {run_dir} has no field {unknown[0]!r}")
+        sparse = config.get("sparsity") or config.get("sparse_threshold") is not None
+        label = " ".join(str(config[k]) for k in group_by) + (" (sparse)" if sparse else "")
     steps = np.array([float(r["step"]) for r in rows])
     values = np.array([float(r[metric]) for r in rows])
     return label, env, steps, values
@@ -89,7 +98,7 @@ def plot_curves(args: PlotArgs) -> list[Curve]:
         import matplotlib.pyplot as plt
     except ImportError as exc:
         raise ConfigError("plotting needs matplotlib: pip install 'idsrl[plot]'") from exc
-    loaded = [read_run(r, args.metric) for r in args.runs]
+    loaded = [read_run(r, args.metric, tuple(args.group_by)) for r in args.runs]
     curves = aggregate([(label, steps, values) for label, _, steps, values in loaded])
     fig, ax = plt.subplots(figsize=(6, 4))
     for c in curves:
