@@ -190,3 +190,23 @@ def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) 
         warn_if_cpu_shared(dataclasses.replace(config, threads=1), cpu)  # asked for threads
         monkeypatch.setattr("os.getloadavg", lambda: (0.4, 0.5, 0.5))
         warn_if_cpu_shared(config, cpu)  # a quiet machine
+
+
+def test_bench_alternates_precisions_and_prints_their_ratio(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "bench.json"
+    args = BenchArgs(algos=("sac",), env="Pendulum-v1", fill=20, warmup=0, steps=2, rounds=3,
+                     hidden_sizes=(8, 8), batch_size=8, device="cpu", sb3=False, json=out,
+                     matmul_dtype=("float32", "bfloat16"))  # fmt: skip
+    run_bench(args)
+    results = json.loads(out.read_text())["results"]
+    assert sorted(results) == ["sac/bfloat16", "sac/float32"]
+    first, second = results["sac/float32"], results["sac/bfloat16"]
+    assert first["steps"] == second["steps"] == 6  # 3 alternating rounds of 2 steps each
+    ratios = [b / a for a, b in zip(first["block_steps_per_s"], second["block_steps_per_s"],
+                                    strict=True)]  # fmt: skip
+    assert second["round_ratios"] == pytest.approx(ratios)
+    assert second["ratio_to_first"] == pytest.approx(sorted(ratios)[1])
+    assert "ratio_to_first" not in first
+    assert "sac bfloat16 / float32 steps/s" in capsys.readouterr().out
