@@ -158,6 +158,12 @@ class _StackFunction(torch.autograd.Function):
         return (grad_x, None, None, *grad_w, *grad_b, *([None] * (2 * layers)))
 
 
+def _refresh_after_load(module: nn.Module, incompatible_keys: Any) -> None:
+    """``load_state_dict`` post-hook: the loaded masters need fresh bfloat16 shadows."""
+    assert isinstance(module, EnsembleMLP)
+    module.refresh_shadow()
+
+
 class EnsembleMLP(nn.Module):
     """``E`` independent ReLU MLPs whose layers are ``[E, in, out]`` tensors.
 
@@ -208,7 +214,7 @@ class EnsembleMLP(nn.Module):
         self._keep_shadow = shadow
         self._shadow: tuple[Tensor, ...] | None = None
         self._implicit = False
-        self.register_load_state_dict_post_hook(lambda module, _: module.refresh_shadow())
+        self.register_load_state_dict_post_hook(_refresh_after_load)
         self.refresh_shadow()
 
     def flat_parameters(self) -> tuple[Tensor, ...]:
