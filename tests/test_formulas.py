@@ -82,6 +82,71 @@ def test_ucb_scores() -> None:
     assert fm.ucb_scores(Q, lam=0.0).tolist() == [2.0, 2.0, 2.0]
 
 
+def test_scale_free_ids_terms_and_scores_eq6_in_units_of_s() -> None:
+    mu, var = fm.ensemble_mean_var(Q, dim=0)  # mu = [2, 2, 2], var = [1, 0, 4]
+    # s = 2: Delta = [3, 2, 4] / 2; I = log(1 + var / 4)
+    delta, info = fm.scale_free_ids_terms(mu, var, lam=1.0, scale=2.0)
+    assert delta.tolist() == [1.5, 1.0, 2.0]
+    assert info.tolist() == pytest.approx([math.log(1.25), 0.0, math.log(2.0)])
+    got = fm.scale_free_ids_scores(Q, lam=1.0, eta=1.0, scale=2.0)
+    assert got.tolist() == pytest.approx([2.25 - math.log(1.25), 1.0, 4.0 - math.log(2.0)])
+    # s = 1 is eq. 6 itself, bit for bit (the default --ids-scale none relies on it).
+    g = torch.Generator().manual_seed(2)
+    q = torch.randn(8, 6, generator=g) * 50
+    assert torch.equal(fm.scale_free_ids_scores(q, 0.1, 1.0, 1.0), fm.ids_scores(q, 0.1, 1.0))
+
+
+def test_scale_free_ids_scores_do_not_depend_on_the_q_scale() -> None:
+    # Eq. 6 drifts towards the highest lower bound as Q grows; eq. 6 of Q/s does not move.
+    q = torch.tensor([[1.0, 5.0, 2.0], [3.0, 1.0, 2.0]])  # mu = [2, 3, 2], sigma = [1, 2, 0]
+    assert int(fm.ids_scores(q, 1.0, 10.0).argmin()) == 1  # Psi = [9.07, -0.09, 9]
+    assert int(fm.ids_scores(3 * q, 1.0, 10.0).argmin()) == 2  # [120.97, 107.89, 81]
+    for c in (0.01, 3.0, 1000.0):
+        scaled = fm.scale_free_ids_scores(c * q, 1.0, 10.0, c * 1.0)
+        assert torch.allclose(scaled, fm.scale_free_ids_scores(q, 1.0, 10.0, 1.0), atol=1e-4)
+
+
+def test_running_mean_update_is_the_mean_then_an_ema() -> None:
+    m = torch.tensor(0.0)
+    values = [2.0, 4.0, 6.0]
+    seen = []
+    for t, x in enumerate(values, start=1):
+        m = fm.running_mean_update(m, torch.tensor(x), t, horizon=2)
+        seen.append(float(m))
+    # m1 = 2; m2 = (2 + 4) / 2 = 3; then rate 1/2: m3 = 3 + (6 - 3) / 2 = 4.5
+    assert seen == [2.0, 3.0, 4.5]
+    m = torch.tensor(123.0)  # whatever the start, m1 = x1 and then the exact mean
+    for t, x in enumerate(values, start=1):
+        m = fm.running_mean_update(m, torch.tensor(x), t, horizon=1000)
+    assert float(m) == 4.0
+
+
+def test_entropy_estimate() -> None:
+    zero = torch.zeros(2)
+    # u = mean = 0, std = 1: -log N(0; 0, 1) = log(2 pi) / 2 per dimension, Jacobian 1.
+    got = fm.entropy_estimate(zero, zero, zero)
+    assert float(got) == pytest.approx(math.log(2 * math.pi))
+    # A narrow Gaussian at 0 hardly feels tanh: the mean estimate is the Gaussian entropy.
+    g = torch.Generator().manual_seed(0)
+    log_std = torch.full((1,), math.log(0.01))
+    u = 0.01 * torch.randn(20_000, 1, generator=g)
+    estimate = float(fm.entropy_estimate(u, torch.zeros(1), log_std).mean())
+    assert estimate == pytest.approx(0.5 * math.log(2 * math.pi * math.e * 0.01**2), abs=0.02)
+
+
+def test_action_spread() -> None:
+    # dim 0: 0 and 0.5 -> std 0.25; dim 1: 1 and -1 -> std 1; mean 0.625
+    actions = torch.tensor([[0.0, 1.0], [0.5, -1.0]])
+    assert float(fm.action_spread(actions)) == 0.625
+    assert float(fm.action_spread(actions[:1])) == 0.0
+
+
+def test_picks_a_maximum() -> None:
+    values = torch.tensor([1.0, 3.0, 3.0, 2.0])
+    got = [float(fm.picks_a_maximum(values, torch.tensor(i))) for i in range(4)]
+    assert got == [0.0, 1.0, 1.0, 0.0]  # a tie for the maximum counts
+
+
 def test_squashed_gaussian_log_prob_matches_change_of_variables() -> None:
     mean = torch.tensor([[0.3, -1.0]])
     log_std = torch.tensor([[-0.5, 0.2]])

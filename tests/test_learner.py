@@ -10,6 +10,7 @@ import torch
 
 from idsrl import acting
 from idsrl import formulas as fm
+from idsrl.acting_stats import WEIGHT_OF
 from idsrl.buffer import Batch, ReplayBuffer, bootstrap_masks
 from idsrl.config import Config, resolve
 from idsrl.learner import EnsembleLearner
@@ -194,7 +195,8 @@ def test_one_update_changes_every_member(algo: str) -> None:
     for old, new in zip(before_critic, learner.critic.parameters(), strict=True):
         assert (old - new).flatten(1).abs().sum(1).gt(0).all()
     stats = learner.drain_stats()
-    assert all(np.isfinite(v) for v in stats.values())
+    # The acting diagnostics are NaN: no behaviour step was taken.
+    assert all(np.isfinite(v) for k, v in stats.items() if k not in WEIGHT_OF)
 
 
 def test_members_are_initialised_independently() -> None:

@@ -37,6 +37,7 @@ from idsrl.cli import main
 from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
 from idsrl.guards import NONFINITE_REPORT
 from idsrl.learner import EnsembleLearner
+from idsrl.records import METRIC_FIELDS
 from idsrl.trainer import Trainer
 
 TIMING = {"wall_time", "env_steps_per_s"}
@@ -138,7 +139,7 @@ def test_sigint_checkpoints_and_resume_continues_exactly(
     # A stale row after the checkpoint (as a killed run may leave) is dropped as soon as the
     # resumed run starts: here it crashes at its first update, before any evaluation.
     with open(out / "metrics.csv", "a") as handle:
-        handle.write("200" + ",0" * 19 + "\n")
+        handle.write("200" + ",0" * (len(METRIC_FIELDS) - 1) + "\n")
 
     def crash(*args: object) -> None:
         raise _Crash

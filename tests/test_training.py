@@ -10,12 +10,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from idsrl import ALGOS, Agent, Config, train
+from idsrl import ALGOS, Agent, Config, train, trainer
+from idsrl.acting_stats import CHOICE_FIELDS
 from idsrl.agent import resume_config
+from idsrl.checkpoint import list_checkpoints, read_checkpoint, save_checkpoint
+from idsrl.records import METRIC_FIELDS
 
 # Wall-clock columns differ between any two runs; everything else must repeat exactly.
 TIMING = {"wall_time", "env_steps_per_s"}
 STEPS, STARTS = 300, 100
+# The acting diagnostics that do not apply to an algorithm's preset: NaN in every row.
+IDS_ONLY = {"ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all"}
+NOT_APPLYING = {
+    "ids": {"ids_scale"},  # --ids-scale none
+    "ids-fixed": {"ids_scale"},
+    "sac": {"member_spread", *CHOICE_FIELDS},  # N = 1, no candidates to choose from
+    "redq": {"member_spread", *CHOICE_FIELDS},
+    "sunrise": {*IDS_ONLY, "ids_scale"},
+}
 
 
 def tiny(algo: str, out: Path | None, **changes: object) -> Config:
@@ -54,13 +66,20 @@ def test_training_reaches_updates_and_logs_finite_metrics(trained) -> None:
         assert actor_updates <= critic_updates <= 20 * actor_updates
     else:
         assert critic_updates == expected_g * actor_updates
+    # Every env step from STARTS on acts with the policy but the first (a uniform action).
+    assert sum(r["policy_steps"] for r in rows) == STEPS - STARTS
+    choices = STEPS - STARTS if algo in ("ids", "ids-fixed", "sunrise") else 0
+    assert sum(r["choice_steps"] for r in rows) == choices
     with open(out / "metrics.csv") as handle:
         written = list(csv.DictReader(handle))
-    assert len(written) == 2
+    assert len(written) == 2 and list(written[0]) == METRIC_FIELDS
     for row in written:
         for key, value in row.items():
             if key == "train_return_mean" and float(row["train_episodes"]) == 0:
                 assert value == "nan"  # no training episode has ended yet
+                continue
+            if key in NOT_APPLYING[algo]:
+                assert value == "nan", (key, value)
                 continue
             assert math.isfinite(float(value)), (key, value)
     saved = json.loads((out / "config.json").read_text())
@@ -117,3 +136,47 @@ def test_bfloat16_training_reaches_updates_and_resumes_exactly(tmp_path: Path) -
     resumed = train(resume_config(out, steps=STEPS, eval_every=150), resume=True)
     rows = [r for r in comparable(resumed.metrics) if r["step"] != 250]
     assert rows == comparable(full.metrics)
+
+
+def test_scale_free_ids_resumes_exactly(tmp_path: Path) -> None:
+    full = train(tiny("ids", None, ids_scale="sigma"))
+    assert all(math.isfinite(r["ids_scale"]) and r["ids_scale"] > 0 for r in full.metrics)
+    out = tmp_path / "resumed"
+    train(tiny("ids", out, steps=250, ids_scale="sigma"))
+    resumed = train(resume_config(out, steps=STEPS), resume=True)
+    rows = [r for r in comparable(resumed.metrics) if r["step"] != 250]
+    assert rows == comparable(full.metrics)
+    assert comparable(full.metrics) != comparable(train(tiny("ids", None)).metrics)
+
+
+def test_a_run_from_before_the_diagnostics_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run directory of the old code (no acting diagnostics in its checkpoint, old
+    metrics.csv header) resumes; metrics.csv gets every column, NaN in the old rows."""
+    monkeypatch.setattr(trainer, "DRAIN_EVERY", 100)  # host sums in the checkpoint (at 200)
+    out = tmp_path / "old"
+    first = train(tiny("ids", out, steps=250))
+    new = set(METRIC_FIELDS) - set(METRIC_FIELDS[:20])
+    path = list_checkpoints(out)[0]
+    state = read_checkpoint(path)
+    del state["learner"]["acting_stats"], state["learner"]["running_scale"]
+    state["metrics"] = [{k: v for k, v in r.items() if k not in new} for r in state["metrics"]]
+    state["host_stats"] = {k: v for k, v in state["host_stats"].items() if k not in new}
+    save_checkpoint(out, int(state["step"]), state)
+    with open(out / "metrics.csv", "w", newline="") as handle:
+        old = csv.DictWriter(handle, fieldnames=METRIC_FIELDS[:20], extrasaction="ignore")
+        old.writeheader()
+        old.writerows(first.metrics)
+    resumed = train(resume_config(out, steps=STEPS), resume=True)
+    with open(out / "metrics.csv") as handle:
+        written = list(csv.DictReader(handle))
+    assert list(written[0]) == METRIC_FIELDS
+    assert [int(float(r["step"])) for r in written] == [150, 300]
+    assert all(written[0][name] == "nan" for name in new)
+    assert float(written[0]["eval_return_mean"]) == first.metrics[0]["eval_return_mean"]
+    # The resumed window: the diagnostics of the steps after the checkpoint only, and no
+    # temperature range (its sums lack the steps before the checkpoint).
+    last = resumed.metrics[-1]
+    assert last["policy_steps"] == STEPS - 250 and math.isfinite(last["pick_lcb_share"])
+    assert math.isnan(last["alpha_min"]) and math.isfinite(last["alpha"])

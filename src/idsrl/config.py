@@ -152,6 +152,15 @@ class Config:
     """lambda of the regret surrogate (eq. 4)."""
     ids_eta: float = 1.0
     """eta, the weight of the information gain in the score (eq. 6); 0 is conservative."""
+    ids_scale: Literal["none", "sigma"] = "none"
+    """'none': eq. 6 as in the paper, Delta^2 - eta*log(1+var), in Q units. 'sigma': eq. 6 of
+    Q/s, (Delta/s)^2 - eta*log(1+var/s^2), with s a running mean of the candidates' sigma
+    (scale-free: lambda and eta mean the same at every return scale; README)."""
+    ids_scale_horizon: int = 1000
+    """H of --ids-scale sigma: s is the mean of the first H IDS steps' mean candidate sigma,
+    then an exponential moving average with rate 1/H."""
+    ids_scale_floor: float = 1e-6
+    """Lower bound of s under --ids-scale sigma (Q units), so that it never divides by ~0."""
     ucb_lambda: float = 1.0
     """lambda of SUNRISE's UCB score mean + lambda*std."""
     eval_action: Literal["greedy_q", "mean_action"] | None = None
@@ -258,6 +267,9 @@ def validate(c: Config) -> None:
     need(c.ids_lambda >= 0, f"ids_lambda must be >= 0, got {c.ids_lambda}")
     need(c.ids_eta >= 0, f"ids_eta must be >= 0, got {c.ids_eta}")
     need(c.ucb_lambda >= 0, f"ucb_lambda must be >= 0, got {c.ucb_lambda}")
+    need(c.ids_scale_horizon >= 1, f"ids_scale_horizon must be >= 1, got "
+         f"{c.ids_scale_horizon}")  # fmt: skip
+    need(c.ids_scale_floor > 0, f"ids_scale_floor must be > 0, got {c.ids_scale_floor}")
     assert c.bootstrap_prob is not None and c.critic_updates is not None
     need(0 < c.bootstrap_prob <= 1, f"bootstrap_prob must be in (0, 1], got {c.bootstrap_prob}")
     need(c.critic_updates >= 1, f"critic_updates (G) must be >= 1, got {c.critic_updates}")

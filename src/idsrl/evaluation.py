@@ -8,6 +8,7 @@ and those statistics into one row of ``records.METRIC_FIELDS``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,13 +18,14 @@ import numpy as np
 import torch
 
 from idsrl import acting
+from idsrl.acting_stats import COUNTS, WEIGHT_OF
 from idsrl.envs import ActionScaler
 from idsrl.learner import EnsembleLearner
 
 #: The learner statistics of a row: env-step-weighted means over the row's window.
 MEAN_STATS = ("target_var", "critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean",
-              "q_std")  # fmt: skip
-_COUNTS = ("critic_updates", "actor_updates")
+              "q_std", "alpha_min", "alpha_max")  # fmt: skip
+_COUNTS = ("critic_updates", "actor_updates", *COUNTS)
 
 
 def evaluate_policy(
@@ -74,8 +76,10 @@ def greedy_policy(
 class HostStats:
     """The learner's statistics since the last metrics row, summed on the host.
 
-    ``sums`` holds the update counts as they are and every other statistic times the env
-    steps it averaged over; ``weight`` is those env steps. A checkpoint keeps both.
+    ``sums`` holds the update and acting-step counts as they are and every other statistic
+    times the steps it averaged over: the env steps that updated (``weight``), or for the
+    acting diagnostics (:data:`idsrl.acting_stats.WEIGHT_OF`) their own step count. A
+    checkpoint keeps both.
     """
 
     sums: dict[str, float] = field(default_factory=dict)
@@ -87,12 +91,17 @@ class HostStats:
         for name, value in stats.items():
             if name in _COUNTS:
                 sums[name] = sums.get(name, 0.0) + value
+            elif name in WEIGHT_OF:
+                steps = stats[WEIGHT_OF[name]]
+                if steps:  # none: the average is NaN and counts for nothing
+                    sums[name] = sums.get(name, 0.0) + steps * value
             elif name != "utd":
                 sums[name] = sums.get(name, 0.0) + env_steps * value
         return HostStats(sums, self.weight + env_steps)
 
     def row(self) -> dict[str, float]:
-        """The means (NaN before any update), the update counts and the realised UTD."""
+        """The means (NaN before any update, or for an acting diagnostic without its steps),
+        the counts and the realised UTD."""
         w = self.weight
         row = {name: self.sums.get(name, 0.0) / w if w else float("nan") for name in MEAN_STATS}
         cu = self.sums.get("critic_updates", 0.0)
@@ -100,6 +109,12 @@ class HostStats:
         row["actor_updates"] = self.sums.get("actor_updates", 0.0)
         # Critic updates per env step that updated (warm-up steps excluded).
         row["utd"] = cu / row["actor_updates"] if row["actor_updates"] else 0.0
+        for name in COUNTS:
+            row[name] = self.sums.get(name, 0.0)
+        for name, count in WEIGHT_OF.items():
+            steps = row[count]
+            # A field that does not apply to the config has steps but no sum: NaN.
+            row[name] = self.sums.get(name, math.nan) / steps if steps else math.nan
         return row
 
 

@@ -52,6 +52,40 @@ def ids_scores(q: Tensor, lam: float, eta: float) -> Tensor:
     return information_ratio(delta, information_gain(var), eta)
 
 
+def scale_free_ids_terms(
+    mu: Tensor, var: Tensor, lam: float, scale: Tensor | float
+) -> tuple[Tensor, Tensor]:
+    """Eqs. 4-5 in units of a Q scale ``s > 0``: ``(Delta/s, log(1 + var/s^2))``.
+
+    Both are eqs. 4-5 of the values ``Q/s``, so both are dimensionless when ``s`` is in Q
+    units: multiplying every Q value and ``s`` by ``c > 0`` leaves them unchanged. ``s = 1``
+    gives eqs. 4-5 exactly. ``mu`` and ``var`` are ``[K]`` (eq. 3 over the critics).
+    """
+    delta = regret_surrogate(mu, var.sqrt(), lam, dim=-1) / scale
+    return delta, information_gain(var / scale**2)
+
+
+def scale_free_ids_scores(q: Tensor, lam: float, eta: float, scale: Tensor | float) -> Tensor:
+    """Eq. 6 in units of ``s`` (``--ids-scale sigma``): ``(Delta/s)^2 - eta log(1 + var/s^2)``.
+
+    Eq. 6 of the values ``Q/s``; ``s`` is the running scale of the candidates' sigma
+    (:func:`running_mean_update`), so lambda and eta mean the same at every return scale.
+    ``q`` is ``[E, K]``; returns ``Psi`` ``[K]``, whose argmin the agent executes.
+    """
+    mu, var = ensemble_mean_var(q, dim=0)
+    return information_ratio(*scale_free_ids_terms(mu, var, lam, scale), eta)
+
+
+def running_mean_update(mean: Tensor, value: Tensor, count: int, horizon: int) -> Tensor:
+    """Eq. 6 variant's scale: ``m_t = m_{t-1} + (x_t - m_{t-1}) / min(t, H)``, ``t >= 1``.
+
+    For ``t <= H`` this is the exact mean of ``x_1..x_t`` (so ``m_1 = x_1``, no start-up
+    bias); after that an exponential moving average with rate ``1/H``, which follows a scale
+    that drifts over ~``H`` steps. ``count`` is ``t``, the updates including this one.
+    """
+    return mean + (value - mean) / min(count, horizon)
+
+
 def ucb_scores(q: Tensor, lam: float) -> Tensor:
     """SUNRISE's UCB score ``mean + lam * std`` over the critics; ``q`` is ``[E, K]``."""
     mu, var = ensemble_mean_var(q, dim=0)
@@ -72,6 +106,34 @@ def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) 
     gaussian = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
     log_det = 2.0 * (_LOG2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
     return (gaussian - log_det).sum(-1)
+
+
+def entropy_estimate(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+    """Monte-Carlo entropy of the squashed Gaussian: ``H(pi) = E[-log pi(a)]`` estimated as
+    ``-log pi(tanh(u))`` of samples ``u ~ N(mean, std)`` (unbiased; one value per sample).
+
+    The squashed Gaussian has no closed-form entropy; it is at most the Gaussian's,
+    ``sum(log_std) + A/2 log(2 pi e)``, and falls below it as ``tanh`` saturates.
+    """
+    return -squashed_gaussian_log_prob(pre_tanh, mean, log_std)
+
+
+# --- diagnostics of the acting rules (metrics.csv) ------------------------------------------
+
+
+def action_spread(actions: Tensor) -> Tensor:
+    """The members' disagreement on an action: the population std (1/N) across members,
+    averaged over the action's dimensions. ``actions`` is ``[N, A]``; a 0-d tensor."""
+    return ensemble_mean_var(actions, dim=0)[1].sqrt().mean()
+
+
+def picks_a_maximum(values: Tensor, chosen: Tensor) -> Tensor:
+    """1.0 if candidate ``chosen`` attains ``max(values)`` (a tie counts), else 0.0.
+
+    ``values`` is ``[K]`` (e.g. ``mu - lam*sigma``, ``sigma`` or ``mu``), ``chosen`` a 0-d
+    index; the mean over steps is the share of picks that equal that rule's pick.
+    """
+    return (values[chosen] == values.amax()).to(values.dtype)
 
 
 # --- critic targets (SPEC §3) --------------------------------------------------------------

@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from idsrl import formulas as fm
+from idsrl.acting_stats import ActingStats, RunningScale
 from idsrl.buffer import Batch, ReplayBuffer
 from idsrl.config import Config
 from idsrl.nets import EnsembleActor, EnsembleCritic, polyak_update
@@ -87,6 +88,10 @@ class EnsembleLearner:
         # First critic of every member, [N, 1]: own-pool subsets index from it.
         self._member_first = (torch.arange(self.n, device=device) * self.per).unsqueeze(1)
         self.stats = self._zero_stats()
+        # Diagnostics of the behaviour steps, and the running Q scale of --ids-scale sigma:
+        # acting (idsrl.acting) writes them, peek_stats reads the one and checkpoints both.
+        self.acting_stats = ActingStats(config, device)
+        self.running_scale = RunningScale(config, device)
         # The network passes of the updates, torch.compile'd with ``config.compile`` (acting,
         # at batch 1, stays eager). The compiled wrappers share the modules' parameters.
         self._actor_fn: Callable[..., Any] = self.actor
@@ -256,16 +261,20 @@ class EnsembleLearner:
         return UpdateStats(z(), z(), z(), z(), z(), z())
 
     def peek_stats(self) -> dict[str, float]:
-        """Averages of the running sums (one host sync), leaving the sums as they are."""
+        """Averages of the running sums and of the acting diagnostics (one host sync), and
+        the members' temperatures now (mean, min, max), leaving the sums as they are."""
         s = self.stats
         cu, au = max(s.critic_updates, 1), max(s.actor_updates, 1)
-        values = torch.stack(
+        alpha = self.log_alpha.detach().exp()
+        learner = torch.stack(
             [s.critic_loss / cu, s.actor_loss / au, s.alpha_loss / au, s.target_var / cu,
-             s.q_mean / cu, s.q_std / cu, self.log_alpha.detach().exp().mean()]
-        ).tolist()  # fmt: skip
+             s.q_mean / cu, s.q_std / cu, alpha.mean(), alpha.min(), alpha.max()]
+        )  # fmt: skip
+        values = torch.cat([learner, self.acting_stats.sums()]).tolist()
         names = ["critic_loss", "actor_loss", "alpha_loss", "target_var", "q_mean", "q_std",
-                 "alpha"]  # fmt: skip
-        out = dict(zip(names, values, strict=True))
+                 "alpha", "alpha_min", "alpha_max"]  # fmt: skip
+        out = dict(zip(names, values[: len(names)], strict=True))
+        out.update(self.acting_stats.averages(values[len(names) :]))
         out["utd"] = s.critic_updates / s.env_steps if s.env_steps else 0.0
         out["critic_updates"] = float(s.critic_updates)
         out["actor_updates"] = float(s.actor_updates)
@@ -275,6 +284,7 @@ class EnsembleLearner:
         """:meth:`peek_stats`, then reset the sums."""
         out = self.peek_stats()
         self.stats = self._zero_stats()
+        self.acting_stats = ActingStats(self.config, self.device)
         return out
 
     # --- persistence ----------------------------------------------------------------------
@@ -290,6 +300,8 @@ class EnsembleLearner:
             "alpha_opt": self.alpha_opt.state_dict(),
             "generator": self.generator.get_state(),
             "stats": dataclasses.asdict(self.stats),
+            "acting_stats": self.acting_stats.state_dict(),
+            "running_scale": self.running_scale.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -307,3 +319,9 @@ class EnsembleLearner:
             if isinstance(value, torch.Tensor):
                 stats[name] = value.to(self.device)
         self.stats = UpdateStats(**stats)
+        # Checkpoints older than the acting diagnostics hold neither (and only ids_scale=none).
+        self.acting_stats = ActingStats(self.config, self.device)
+        if "acting_stats" in state:
+            self.acting_stats.load_state_dict(state["acting_stats"])
+        if "running_scale" in state:
+            self.running_scale.load_state_dict(state["running_scale"])

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from idsrl.acting_stats import COLUMNS
 from idsrl.config import Config, to_json_dict
 from idsrl.envs import env_record
 from idsrl.io import atomic_write_bytes
@@ -30,8 +31,10 @@ METRIC_FIELDS = [
     "eval_dense_return_std", "eval_length_mean", "train_return_mean", "train_episodes",
     "wall_time", "env_steps_per_s", "utd", "target_var", "critic_loss", "actor_loss",
     "alpha_loss", "alpha", "q_mean", "q_std", "critic_updates", "actor_updates",
+    "alpha_min", "alpha_max", *COLUMNS,
 ]  # fmt: skip
-"""The columns of ``metrics.csv``, in order: the keys of every metrics row."""
+"""The columns of ``metrics.csv``, in order: the keys of every metrics row. A run resumed
+from a checkpoint older than some columns gets NaN in them for its earlier rows."""
 
 Row = Mapping[str, float]
 

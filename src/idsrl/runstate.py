@@ -13,6 +13,7 @@ observation.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,8 +25,9 @@ from idsrl.buffer import ReplayBuffer
 from idsrl.checkpoint import load_latest, quarantine_newer, save_checkpoint
 from idsrl.config import Config, to_json_dict
 from idsrl.errors import ConfigError, EnvError
-from idsrl.evaluation import HostStats
+from idsrl.evaluation import MEAN_STATS, HostStats
 from idsrl.learner import EnsembleLearner
+from idsrl.records import METRIC_FIELDS
 
 
 @dataclass
@@ -140,7 +142,16 @@ class RunState:
         self.train_returns = list(state["train_returns"])
         # An end-of-run row off the eval grid is superseded by the continued run's rows.
         every = self.config.eval_every
-        self.metrics = [m for m in state["metrics"] if int(m["step"]) % every == 0]
+        # Rows of a run written before some columns existed get NaN in them: metrics.csv is
+        # rewritten with every column of METRIC_FIELDS.
+        self.metrics = [
+            {name: float(m.get(name, math.nan)) for name in METRIC_FIELDS}
+            for m in state["metrics"]
+            if int(m["step"]) % every == 0
+        ]
         self.elapsed = float(state["elapsed"])
-        self.stats = HostStats(dict(state["host_stats"]), float(state["stat_weight"]))
+        sums, weight = dict(state["host_stats"]), float(state["stat_weight"])
+        if weight:  # a statistic newer than the checkpoint lacks its earlier steps: NaN
+            sums.update({name: math.nan for name in MEAN_STATS if name not in sums})
+        self.stats = HostStats(sums, weight)
         self._replay_episode(state["episode"], state["obs"])

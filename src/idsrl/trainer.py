@@ -131,7 +131,8 @@ class Trainer:
         if self.run.step < self.config.learning_starts:
             return self.run.rng.uniform(-1.0, 1.0, self.learner.act_dim)
         obs = torch.as_tensor(self.run.obs, dtype=torch.float32, device=self.device)
-        return acting.explore_action(self.learner, obs).cpu().numpy().astype(np.float64)
+        action = acting.explore_action(self.learner, obs, training=True)
+        return action.cpu().numpy().astype(np.float64)
 
     def env_step(self) -> None:
         """Act, step the env (both checked for NaN/inf) and store the transition."""

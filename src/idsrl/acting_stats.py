@@ -1,0 +1,131 @@
+"""What the acting rule chose, and whether the policies collapsed (issue 13): running sums.
+
+:class:`ActingStats` sums, on the device, one vector of diagnostics per behaviour step of the
+training loop (:func:`idsrl.acting.explore_action` with ``training=True``), and counts those
+steps on the host: no host sync per step. The learner reads the sums with its once-per-window
+sync (:meth:`EnsembleLearner.peek_stats`) and checkpoints them. :class:`RunningScale` is the
+running Q scale ``s`` of ``--ids-scale sigma`` (the eq. 6 variant of
+:func:`idsrl.formulas.scale_free_ids_scores`). The README's metrics.csv table defines every
+column.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from idsrl import formulas as fm
+from idsrl.config import Config
+
+#: Averaged over the window's behaviour steps after ``learning_starts`` (every algorithm).
+#: ``member_spread`` (last) applies only where N > 1.
+POLICY_FIELDS = ("policy_entropy", "policy_std", "action_abs", "member_spread")
+#: Averaged over the window's IDS or UCB steps. The first five apply to both rules, the
+#: ``ids_`` ones to IDS only, and ``ids_scale`` (last) only under ``--ids-scale sigma``.
+CHOICE_FIELDS = (
+    "pick_lcb_share", "pick_sigma_share", "pick_mean_share", "cand_sigma", "cand_abs_mu",
+    "ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all", "ids_scale",
+)  # fmt: skip
+#: The steps each group averages over, also columns of metrics.csv.
+COUNTS = ("policy_steps", "choice_steps")
+#: The metrics.csv columns of this module, in order.
+COLUMNS = ("policy_steps", *POLICY_FIELDS, "choice_steps", *CHOICE_FIELDS)
+#: Each averaged column and the count it averages over.
+WEIGHT_OF = {
+    **{name: "policy_steps" for name in POLICY_FIELDS},
+    **{name: "choice_steps" for name in CHOICE_FIELDS},
+}
+
+
+def _applying(config: Config) -> tuple[int, int]:
+    """How many leading fields of each group apply to this config (the rest are NaN)."""
+    policy = len(POLICY_FIELDS) - (1 if config.num_members == 1 else 0)
+    if config.explore == "ids":
+        choice = len(CHOICE_FIELDS) - (0 if config.ids_scale == "sigma" else 1)
+    elif config.explore == "ucb":
+        choice = 5
+    else:
+        choice = 0
+    return policy, choice
+
+
+class ActingStats:
+    """Running sums of the behaviour steps' diagnostics, on the device, with host counts."""
+
+    def __init__(self, config: Config, device: torch.device) -> None:
+        self.policy_len, self.choice_len = _applying(config)
+        self.policy = torch.zeros(self.policy_len, device=device)
+        self.choice = torch.zeros(self.choice_len, device=device)
+        self.policy_steps = 0
+        self.choice_steps = 0
+
+    def add_policy(self, values: Tensor) -> None:
+        """One behaviour step's values of the applying :data:`POLICY_FIELDS`."""
+        assert values.shape == (self.policy_len,), values.shape
+        self.policy += values
+        self.policy_steps += 1
+
+    def add_choice(self, values: Tensor) -> None:
+        """One IDS or UCB step's values of the applying :data:`CHOICE_FIELDS`."""
+        assert values.shape == (self.choice_len,), values.shape
+        self.choice += values
+        self.choice_steps += 1
+
+    def sums(self) -> Tensor:
+        """Every sum as one vector, for the caller's single host sync."""
+        return torch.cat([self.policy, self.choice])
+
+    def averages(self, sums: list[float]) -> dict[str, float]:
+        """The columns from :meth:`sums` read on the host: means over each group's steps,
+        NaN where a field does not apply or no step was taken, and the two counts."""
+        out: dict[str, float] = {"policy_steps": float(self.policy_steps),
+                                 "choice_steps": float(self.choice_steps)}  # fmt: skip
+        groups = ((POLICY_FIELDS, sums[: self.policy_len], self.policy_steps),
+                  (CHOICE_FIELDS, sums[self.policy_len :], self.choice_steps))  # fmt: skip
+        for names, values, steps in groups:
+            for i, name in enumerate(names):
+                applies = i < len(values) and steps > 0
+                out[name] = values[i] / steps if applies else math.nan
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"policy": self.policy.cpu(), "choice": self.choice.cpu(),
+                "policy_steps": self.policy_steps, "choice_steps": self.choice_steps}  # fmt: skip
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        device = self.policy.device
+        self.policy = state["policy"].to(device)
+        self.choice = state["choice"].to(device)
+        self.policy_steps = int(state["policy_steps"])
+        self.choice_steps = int(state["choice_steps"])
+
+
+class RunningScale:
+    """``s`` of ``--ids-scale sigma``: the running mean (:func:`fm.running_mean_update`) of
+    the candidates' mean sigma over the IDS steps of training, floored, on the device."""
+
+    def __init__(self, config: Config, device: torch.device) -> None:
+        self.horizon, self.floor = config.ids_scale_horizon, config.ids_scale_floor
+        self.mean = torch.zeros((), device=device)
+        self.count = 0
+
+    def update(self, value: Tensor) -> Tensor:
+        """Count one training step's mean candidate sigma ``value``; return the new ``s``."""
+        self.count += 1
+        self.mean = fm.running_mean_update(self.mean, value, self.count, self.horizon)
+        return self.mean.clamp_min(self.floor)
+
+    def peek(self, value: Tensor) -> Tensor:
+        """``s`` for a step outside training (nothing changes): the running value, or this
+        step's ``value`` before the first training step."""
+        return (self.mean if self.count else value).clamp_min(self.floor)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.cpu(), "count": self.count}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.mean = state["mean"].to(self.mean.device)
+        self.count = int(state["count"])
