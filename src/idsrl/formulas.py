@@ -77,11 +77,11 @@ def scale_free_ids_scores(q: Tensor, lam: float, eta: float, scale: Tensor | flo
 
 
 def running_mean_update(mean: Tensor, value: Tensor, count: int, horizon: int) -> Tensor:
-    """Eq. 6 variant's scale: ``m_t = m_{t-1} + (x_t - m_{t-1}) / min(t, H)``, ``t >= 1``.
+    """The running scale of the eq. 6 variant: ``m_t = m_{t-1} + (x_t - m_{t-1}) / min(t, H)``.
 
     For ``t <= H`` this is the exact mean of ``x_1..x_t`` (so ``m_1 = x_1``, no start-up
     bias); after that an exponential moving average with rate ``1/H``, which follows a scale
-    that drifts over ~``H`` steps. ``count`` is ``t``, the updates including this one.
+    that drifts over ~``H`` steps. ``count`` is ``t >= 1``, the updates including this one.
     """
     return mean + (value - mean) / min(count, horizon)
 
