@@ -10,15 +10,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import tyro
 
 from idsrl.errors import ConfigError
+from idsrl.typecheck import check_field_types
 
 # A dict given on the command line as one JSON string.
 JsonDict = Annotated[
@@ -153,6 +152,15 @@ class Config:
     """lambda of the regret surrogate (eq. 4)."""
     ids_eta: float = 1.0
     """eta, the weight of the information gain in the score (eq. 6); 0 is conservative."""
+    ids_scale: Literal["none", "sigma"] = "none"
+    """'none': eq. 6 as in the paper, Delta^2 - eta*log(1+var), in Q units. 'sigma': eq. 6 of
+    Q/s, (Delta/s)^2 - eta*log(1+var/s^2), with s a running mean of the candidates' sigma
+    (scale-free: lambda and eta mean the same at every return scale; README)."""
+    ids_scale_horizon: int = 1000
+    """H of --ids-scale sigma: s is the mean of the first H IDS steps' mean candidate sigma,
+    then an exponential moving average with rate 1/H."""
+    ids_scale_floor: float = 1e-6
+    """Lower bound of s under --ids-scale sigma (Q units), so that it never divides by ~0."""
     ucb_lambda: float = 1.0
     """lambda of SUNRISE's UCB score mean + lambda*std."""
     eval_action: Literal["greedy_q", "mean_action"] | None = None
@@ -220,66 +228,13 @@ def resolve(config: Config) -> Config:
 MAX_SEED = 2**62
 
 
-def _describe(tp: Any) -> str:
-    origin = typing.get_origin(tp)
-    if origin is Annotated:
-        return _describe(typing.get_args(tp)[0])
-    if origin is Literal:
-        return " or ".join(repr(a) for a in typing.get_args(tp))
-    if origin in (Union, types.UnionType):
-        return " or ".join(_describe(a) for a in typing.get_args(tp))
-    if origin is tuple:
-        return "a list of ints"
-    if origin is dict:
-        return "a JSON object"
-    if tp is type(None):
-        return "null"
-    names = {Path: "a path", bool: "true or false", int: "an integer", float: "a number",
-             str: "a string"}  # fmt: skip
-    return names.get(tp, getattr(tp, "__name__", str(tp)))
-
-
-def _matches(value: Any, tp: Any) -> bool:
-    origin = typing.get_origin(tp)
-    if origin is Annotated:
-        return _matches(value, typing.get_args(tp)[0])
-    if origin is Literal:
-        return any(value == a and type(value) is type(a) for a in typing.get_args(tp))
-    if origin in (Union, types.UnionType):
-        return any(_matches(value, a) for a in typing.get_args(tp))
-    if origin is tuple:
-        return isinstance(value, (tuple, list)) and all(
-            _matches(v, typing.get_args(tp)[0]) for v in value
-        )
-    if origin is dict:
-        return isinstance(value, dict) and all(isinstance(k, str) for k in value)
-    if tp is type(None):
-        return value is None
-    if tp is bool:
-        return isinstance(value, bool)
-    if tp is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if tp is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if tp is Path:
-        return isinstance(value, (str, Path))
-    return isinstance(value, tp)
-
-
 def check_types(config: Config) -> None:
     """Raise :class:`ConfigError` naming the first field whose value has the wrong type.
 
     A dataclass does not check its field types, and a config can come from a JSON file or
     Python code; a wrong type would otherwise surface later as an unrelated traceback.
     """
-    hints = typing.get_type_hints(Config, include_extras=True)
-    for f in dataclasses.fields(Config):
-        value = getattr(config, f.name)
-        if not _matches(value, hints[f.name]):
-            raise ConfigError(
-                f"{f.name} must be {_describe(hints[f.name])}, got {value!r} "
-                f"({type(value).__name__})"
-            )
+    check_field_types(config)
 
 
 def validate(c: Config) -> None:
@@ -312,6 +267,9 @@ def validate(c: Config) -> None:
     need(c.ids_lambda >= 0, f"ids_lambda must be >= 0, got {c.ids_lambda}")
     need(c.ids_eta >= 0, f"ids_eta must be >= 0, got {c.ids_eta}")
     need(c.ucb_lambda >= 0, f"ucb_lambda must be >= 0, got {c.ucb_lambda}")
+    need(c.ids_scale_horizon >= 1, f"ids_scale_horizon must be >= 1, got "
+         f"{c.ids_scale_horizon}")  # fmt: skip
+    need(c.ids_scale_floor > 0, f"ids_scale_floor must be > 0, got {c.ids_scale_floor}")
     assert c.bootstrap_prob is not None and c.critic_updates is not None
     need(0 < c.bootstrap_prob <= 1, f"bootstrap_prob must be in (0, 1], got {c.bootstrap_prob}")
     need(c.critic_updates >= 1, f"critic_updates (G) must be >= 1, got {c.critic_updates}")
