@@ -18,12 +18,16 @@ from pathlib import Path
 from idsrl.stats import bootstrap_mean_difference
 
 
-def summary(run: Path) -> dict[str, float]:
-    """The statistics compared, of one run's metrics.csv."""
+def read_rows(run: Path) -> list[dict[str, float]]:
     with open(run / "metrics.csv") as handle:
         rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(handle)]
     if not rows:
         raise SystemExit(f"{run}/metrics.csv has no rows")
+    return rows
+
+
+def summary(rows: list[dict[str, float]]) -> dict[str, float]:
+    """The statistics compared, of one run's metrics.csv rows."""
     trained = [r for r in rows if r["critic_updates"] > 1] or rows
     return {
         "steps": rows[-1]["step"],
@@ -45,7 +49,12 @@ def main() -> None:
     parser.add_argument("--plot", type=Path, help="also write the two curves (idsrl plot)")
     args = parser.parse_args()
     la, lb = args.labels
-    a, b = [summary(r) for r in args.a], [summary(r) for r in args.b]
+    tables = {run: read_rows(run) for run in [*args.a, *args.b]}
+    common = set.intersection(*({r["step"] for r in rows} for rows in tables.values()))
+    if any(len(rows) != len(common) for rows in tables.values()):
+        print(f"(only the {len(common)} evaluation steps all runs share are compared)\n")
+    tables = {run: [r for r in rows if r["step"] in common] for run, rows in tables.items()}
+    a, b = [summary(tables[r]) for r in args.a], [summary(tables[r]) for r in args.b]
     print(f"| run | {' | '.join(a[0])} |")
     print("|---" * (len(a[0]) + 1) + "|")
     for label, runs, stats in ((la, args.a, a), (lb, args.b, b)):
