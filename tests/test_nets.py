@@ -155,8 +155,7 @@ def _learner(implementation: str, algo: str = "ids") -> tuple[EnsembleLearner, R
                             matmul_dtype="bfloat16"))  # fmt: skip
     learner = EnsembleLearner(config, 3, 2, torch.device("cpu"))
     for module in (learner.actor.net, learner.critic.net, learner.target_critic.net):
-        module.implementation = implementation
-        module.refresh_shadow()
+        module.set_implementation(implementation)
     assert config.num_members is not None and config.bootstrap_prob is not None
     buf = ReplayBuffer(64, 3, 2, config.num_members, config.bootstrap_prob, learner.device, 0)
     g = torch.Generator().manual_seed(5)

@@ -193,11 +193,8 @@ class EnsembleMLP(nn.Module):
         implementation: str = "auto",
     ) -> None:
         super().__init__()
-        if implementation not in ("auto", "implicit", "explicit"):
-            raise ValueError(f"unknown bfloat16 implementation {implementation!r}")
         self.members = members
         self.matmul_dtype = matmul_dtype
-        self.implementation = implementation
         self.layers = len(hidden) + 1
         sizes = [in_dim, *hidden, out_dim]
         self.weights = nn.ParameterList()
@@ -215,7 +212,7 @@ class EnsembleMLP(nn.Module):
         self._shadow: tuple[Tensor, ...] | None = None
         self._implicit = False
         self.register_load_state_dict_post_hook(_refresh_after_load)
-        self.refresh_shadow()
+        self.set_implementation(implementation)
 
     def flat_parameters(self) -> tuple[Tensor, ...]:
         """All weights, then all biases (the order of :meth:`parameters`), cached.
@@ -258,25 +255,31 @@ class EnsembleMLP(nn.Module):
             t.to(self.matmul_dtype) if self._low_layer(i % n) else t for i, t in enumerate(tensors)
         )
 
+    def set_implementation(self, implementation: str) -> None:
+        """Choose how bfloat16 runs (``"auto"``, ``"implicit"``, ``"explicit"``) and set up
+        the shadows the choice needs; also re-run after the module moves (``_apply``)."""
+        if implementation not in ("auto", "implicit", "explicit"):
+            raise ValueError(f"unknown bfloat16 implementation {implementation!r}")
+        self.implementation = implementation
+        mode = self.precision_mode()
+        self._implicit = mode == "implicit"
+        keep = self._keep_shadow and mode == "explicit"
+        with torch.no_grad():
+            self._shadow = self._cast(self.frozen_parameters()) if keep else None
+
     @torch.no_grad()
     def refresh_shadow(self) -> None:
         """Copy the master weights into their bfloat16 shadows (after every optimizer step).
 
-        A no-op in float32, in the implicit implementation and for modules without shadows.
-        Called by the learner after each ``step()`` of this module's optimizer, after loading
-        a state dict, and after moving the module (``_apply``).
+        A no-op without shadows (float32, the implicit implementation, the target critics).
+        Called by the learner after each ``step()`` of this module's optimizer and after
+        loading a state dict.
         """
-        mode = self.precision_mode()
-        self._implicit = mode == "implicit"
-        if not self._keep_shadow or mode != "explicit":
-            self._shadow = None
-            return
-        masters = self.frozen_parameters()
         if self._shadow is None:
-            self._shadow = self._cast(masters)
             return
         n = self.layers
-        pairs = [(s, m) for i, (s, m) in enumerate(zip(self._shadow, masters, strict=True))
+        pairs = [(s, m) for i, (s, m) in enumerate(zip(self._shadow, self.frozen_parameters(),
+                                                          strict=True))
                  if self._low_layer(i % n)]  # fmt: skip
         torch._foreach_copy_([s for s, _ in pairs], [m for _, m in pairs])
 
@@ -287,7 +290,7 @@ class EnsembleMLP(nn.Module):
     def _apply(self, fn: Any, recurse: bool = True) -> Any:
         self._flat = self._frozen = self._shadow = None
         out = super()._apply(fn, recurse)
-        self.refresh_shadow()
+        self.set_implementation(self.implementation)  # the device may have changed
         return out
 
     def forward(self, x: Tensor, index: Tensor | None = None, frozen: bool = False) -> Tensor:
