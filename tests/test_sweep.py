@@ -95,3 +95,54 @@ def test_ray_backend_without_ray_is_a_clear_error(
         ]
     )
     assert code == 2 and "pip install" in capsys.readouterr().err
+
+
+def test_variants_add_an_axis_and_runs_start_seed_by_seed(tmp_path: Path) -> None:
+    variants = {"eta0": {"ids_eta": 0.0}, "lam1": {"ids_lambda": 1.0, "ids_eta": 10.0}}
+    configs = expand(SweepArgs(out=tmp_path, algos=["ids"], seeds=[0, 1], variants=variants))
+    assert [(Path(str(c.out)).relative_to(tmp_path).parts, c.ids_eta, c.ids_lambda)
+            for c in configs] == [
+        (("eta0", "Hopper-v5", "ids", "seed0"), 0.0, 0.1),
+        (("lam1", "Hopper-v5", "ids", "seed0"), 10.0, 1.0),
+        (("eta0", "Hopper-v5", "ids", "seed1"), 0.0, 0.1),
+        (("lam1", "Hopper-v5", "ids", "seed1"), 10.0, 1.0),
+    ]  # fmt: skip
+    with pytest.raises(ConfigError, match=r"unknown config key.*in lam1: ids_etta"):
+        expand(SweepArgs(out=tmp_path, variants={"lam1": {"ids_etta": 1}}))
+    with pytest.raises(ConfigError, match="plain directory names"):
+        expand(SweepArgs(out=tmp_path, variants={"a/b": {"ids_eta": 1}}))
+    # The preset: eta over decades on sparse Hopper, 2 seeds, bfloat16, seed-major order.
+    preset = expand(SweepArgs(out=tmp_path, preset="sensitivity-eta"))
+    assert [c.ids_eta for c in preset] == [0.0, 1.0, 10.0, 100.0] * 2
+    assert [c.seed for c in preset] == [0] * 4 + [1] * 4
+    assert {(c.sparsity, c.steps, c.matmul_dtype, c.eval_episodes) for c in preset} == {
+        (0.9, 50_000, "bfloat16", 10)
+    }
+    assert str(preset[2].out).endswith("eta10/Hopper-v5-sparse0.9/ids/seed0")
+    # --overrides apply under the preset's own overrides, variants over both.
+    mixed = expand(
+        SweepArgs(
+            out=tmp_path,
+            preset="sensitivity-eta",
+            overrides={"matmul_dtype": "float32", "ids_eta": 5.0},
+        )
+    )
+    assert {c.matmul_dtype for c in mixed} == {"float32"}
+    assert [c.ids_eta for c in mixed][:4] == [0.0, 1.0, 10.0, 100.0]
+
+
+def test_variant_sweep_plots_one_line_per_variant(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    flags = ["sweep", "--out", str(tmp_path), "--envs", "Pendulum-v1", "--algos", "ids",
+             "--seeds", "0", "--steps", "40", "--overrides", OVERRIDES.replace(
+                 '"learning_starts": 40', '"learning_starts": 20'),
+             "--variants", '{"eta0": {"ids_eta": 0}, "eta10": {"ids_eta": 10}}']  # fmt: skip
+    assert main(flags) == 0
+    for variant in ("eta0", "eta10"):
+        with open(tmp_path / variant / "Pendulum-v1" / "ids" / "seed0" / "metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+        assert [int(r["step"]) for r in rows] == [40] and float(rows[0]["critic_updates"]) > 0
+        config = json.loads((tmp_path / variant / "Pendulum-v1" / "ids" / "seed0" /
+                             "config.json").read_text())["config"]  # fmt: skip
+        assert config["ids_eta"] == float(variant[3:])
+    assert (tmp_path / "Pendulum-v1-variants.png").stat().st_size > 1000

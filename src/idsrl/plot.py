@@ -28,7 +28,8 @@ class PlotArgs:
     """Figure title (default: the env id)."""
     group_by: tuple[str, ...] = ("algo",)
     """config.json fields whose values name a group (one line each), e.g. 'algo
-    matmul_dtype' to compare precisions; a sparse run's label gets ' (sparse)'."""
+    matmul_dtype' to compare precisions; a non-string value shows as 'field=value'
+    (ids_eta=10), and a sparse run's label gets ' (sparse)'."""
 
 
 @dataclass
@@ -63,10 +64,21 @@ def read_run(
         if unknown:
             raise ConfigError(f"config.json of {run_dir} has no field {unknown[0]!r}")
         sparse = config.get("sparsity") or config.get("sparse_threshold") is not None
-        label = " ".join(str(config[k]) for k in group_by) + (" (sparse)" if sparse else "")
+        label = " ".join(_label_part(k, config[k]) for k in group_by)
+        label += " (sparse)" if sparse else ""
     steps = np.array([float(r["step"]) for r in rows])
     values = np.array([float(r[metric]) for r in rows])
     return label, env, steps, values
+
+
+def _label_part(key: str, value: object) -> str:
+    """A word of a group label: a string value names itself ('bfloat16'), anything else
+    says which field it is ('ids_eta=10')."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return f"{key}={value}"
 
 
 def aggregate(runs: list[tuple[str, np.ndarray, np.ndarray]]) -> list[Curve]:

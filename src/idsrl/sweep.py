@@ -3,6 +3,15 @@ by default, or on a Ray cluster; finished runs are skipped and interrupted ones 
 
 ``--preset figure1`` is the paper's Figure 1: ids, ids-fixed, sac and sunrise on Hopper,
 Walker2d and Ant, dense and sparse (0.9), four seeds, evaluated every 10K steps.
+
+``--variants`` adds one more axis, named settings of any Config fields (a hyper-parameter
+study): each variant's runs go under ``OUT/<variant>/`` in the usual layout, and the task
+figure ``OUT/<task>-variants.png`` has one line per (algorithm, variant).
+``--preset sensitivity-eta`` is the first stage of the IDS sensitivity study (eta over decades
+on sparse Hopper, docs/results/sensitivity/README.md).
+
+Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
+cut off part-way leaves every cell with fewer seeds rather than some cells with none.
 """
 
 from __future__ import annotations
@@ -19,6 +28,15 @@ from typing import Any, Literal
 from idsrl.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
 from idsrl.errors import ConfigError
 
+#: Evaluation schedule of the studies' 50K-step runs (no TensorBoard: only metrics.csv and
+#: config.json are kept).
+_STUDY_50K = {
+    "eval_every": 5000,
+    "eval_episodes": 10,
+    "checkpoint_every": 10000,
+    "tensorboard": False,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "figure1": dict(
         algos=["ids", "ids-fixed", "sac", "sunrise"],
@@ -26,6 +44,15 @@ PRESETS: dict[str, dict[str, Any]] = {
         sparsities=[0.0, 0.9],
         seeds=[0, 1, 2, 3],
         steps=300_000,
+    ),
+    "sensitivity-eta": dict(
+        algos=["ids"],
+        envs=["Hopper-v5"],
+        sparsities=[0.9],
+        seeds=[0, 1],
+        steps=50_000,
+        overrides=dict(_STUDY_50K, matmul_dtype="bfloat16"),
+        variants={f"eta{eta:g}": {"ids_eta": eta} for eta in (0.0, 1.0, 10.0, 100.0)},
     ),
 }
 
@@ -36,8 +63,9 @@ class SweepArgs:
 
     out: Path = Path("runs/sweep")
     """Root directory; each run goes to OUT/<env>[-sparse<s>]/<algo>/seed<k>."""
-    preset: Literal["figure1"] | None = None
-    """A named grid (its values replace algos, envs, sparsities, seeds and steps)."""
+    preset: Literal["figure1", "sensitivity-eta"] | None = None
+    """A named grid (its values replace algos, envs, sparsities, seeds and steps; its
+    overrides and variants apply under --overrides and --variants)."""
     algos: list[str] = field(default_factory=lambda: ["ids", "sac"])
     """Algorithms of the grid."""
     envs: list[str] = field(default_factory=lambda: ["Hopper-v5"])
@@ -50,6 +78,10 @@ class SweepArgs:
     """Environment steps of every run."""
     overrides: JsonDict = field(default_factory=dict)
     """Further Config fields for every run, as JSON (e.g. '{"eval_episodes": 5}')."""
+    variants: JsonDict = field(default_factory=dict)
+    """Named settings as one more grid axis, as JSON (e.g. '{"eta10": {"ids_eta": 10},
+    "lam1": {"ids_lambda": 1}}'): every run of the grid once per variant, under
+    OUT/<variant>/."""
     backend: Literal["process", "ray"] = "process"
     """'process': a local process pool; 'ray': tasks on a Ray cluster (ray.init(address))."""
     workers: int = 1
@@ -67,26 +99,39 @@ class SweepArgs:
 
 
 def expand(args: SweepArgs) -> list[Config]:
-    """The grid as resolved configs, one per run, each with its own ``out``."""
+    """The grid as resolved configs, one per run, each with its own ``out``; ordered seed by
+    seed (see the module docstring)."""
     values = dataclasses.asdict(args)
-    if args.preset is not None:
-        values.update(PRESETS[args.preset])
+    preset: dict[str, Any] = PRESETS[args.preset] if args.preset is not None else {}
+    values.update({k: v for k, v in preset.items() if k not in ("overrides", "variants")})
     base = to_json_dict(Config())
-    base.update(args.overrides)
-    unknown = sorted(set(args.overrides) - set(base))
-    if unknown:
-        raise ConfigError(f"unknown config key(s) in --overrides: {', '.join(unknown)}")
+    overrides = {**preset.get("overrides", {}), **args.overrides}
+    variants: dict[str, JsonDict] = {**preset.get("variants", {}), **args.variants}
+    for name, settings in variants.items():
+        if not isinstance(settings, dict):
+            raise ConfigError(f"variant {name!r} must map config fields to values, got "
+                              f"{settings!r}")  # fmt: skip
+        if not name or Path(name).name != name or name in (".", ".."):
+            raise ConfigError(f"variant names must be plain directory names, got {name!r}")
+    for where, given in [("--overrides", overrides), *variants.items()]:
+        unknown = sorted(set(given) - set(base))
+        if unknown:
+            raise ConfigError(f"unknown config key(s) in {where}: {', '.join(unknown)}")
+    base.update(overrides)
     configs = []
-    for env in values["envs"]:
-        for sparsity in values["sparsities"]:
-            task = env if not sparsity else f"{env}-sparse{sparsity:g}"
-            for algo in values["algos"]:
-                for seed in values["seeds"]:
-                    run = dict(base, algo=algo, env=env, seed=seed, steps=values["steps"])
-                    run["sparsity"] = sparsity or None
-                    run["out"] = str(Path(args.out) / task / algo / f"seed{seed}")
-                    run["progress"] = False
-                    configs.append(resolve(from_json_dict(run)))
+    for seed in values["seeds"]:
+        for variant, settings in variants.items() or [("", {})]:
+            root = Path(args.out) / variant if variant else Path(args.out)
+            for env in values["envs"]:
+                for sparsity in values["sparsities"]:
+                    task = env if not sparsity else f"{env}-sparse{sparsity:g}"
+                    for algo in values["algos"]:
+                        run = dict(base, algo=algo, env=env, seed=seed, steps=values["steps"])
+                        run.update(settings)
+                        run["sparsity"] = sparsity or None
+                        run["out"] = str(root / task / algo / f"seed{seed}")
+                        run["progress"] = False
+                        configs.append(resolve(from_json_dict(run)))
     return configs
 
 
@@ -160,7 +205,7 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     print(f"{len(configs)} runs, {len(todo)} to train ({args.backend} backend)")
     if args.dry_run or not todo:
         if not args.dry_run:
-            plot_sweep(configs)
+            plot_sweep(configs, _variants(args))
         return configs
     from tqdm.auto import tqdm
 
@@ -178,12 +223,18 @@ def run_sweep(args: SweepArgs) -> list[Config]:
             _run_pool(todo, args.workers, threads, report)
     finally:
         bar.close()
-    plot_sweep(configs)
+    plot_sweep(configs, _variants(args))
     return configs
 
 
-def plot_sweep(configs: Iterable[Config]) -> None:
-    """One learning-curve figure per task directory (all algorithms, mean ± std over seeds)."""
+def _variants(args: SweepArgs) -> dict[str, JsonDict]:
+    preset = PRESETS[args.preset] if args.preset is not None else {}
+    return {**preset.get("variants", {}), **args.variants}
+
+
+def plot_sweep(configs: Iterable[Config], variants: dict[str, JsonDict] | None = None) -> None:
+    """One learning-curve figure per task directory (all algorithms, mean ± std over seeds);
+    with variants also one figure per task across them, a line per (algorithm, variant)."""
     from idsrl.plot import PlotArgs, plot_curves
 
     by_task: dict[Path, list[Path]] = {}
@@ -193,3 +244,15 @@ def plot_sweep(configs: Iterable[Config]) -> None:
             by_task.setdefault(Path(c.out).parent.parent, []).append(Path(c.out))
     for task, runs in by_task.items():
         plot_curves(PlotArgs(runs=runs, out=task / "curves.png", title=task.name))
+    if not variants:
+        return
+    keys = tuple(sorted({k for settings in variants.values() for k in settings}))
+    across: dict[tuple[Path, str], list[Path]] = {}
+    for task, runs in by_task.items():
+        across.setdefault((task.parent.parent, task.name), []).extend(runs)
+    for (root, name), runs in across.items():
+        plot_curves(
+            PlotArgs(
+                runs=runs, out=root / f"{name}-variants.png", title=name, group_by=("algo", *keys)
+            )
+        )
