@@ -11,7 +11,8 @@ idsrl import it (also in a subprocess whose PYTHONPATH holds ``tests/``). ``faul
 - ``"none"``: plain Pendulum-v1.
 
 ``at`` counts the env's steps since it was built (all episodes). Only the training env is
-faulty: an instance reset with a seed >= 10_000 (idsrl's evaluation seeds) never is.
+faulty: an instance reset with a seed >= 10_000 (idsrl's evaluation seeds) never is; with
+``only_seed`` only the env whose first reset has that seed (one seed of ``--seeds``) is.
 """
 
 from __future__ import annotations
@@ -29,20 +30,25 @@ ARMED: list[int] = []  # signal numbers still to send (the "signal" fault pops o
 
 
 class FaultWrapper(gym.Wrapper[Any, Any, Any, Any]):
-    def __init__(self, env: gym.Env[Any, Any], fault: str, at: int, signum: int) -> None:
+    def __init__(
+        self, env: gym.Env[Any, Any], fault: str, at: int, signum: int, only_seed: int | None
+    ) -> None:
         super().__init__(env)
-        self.fault, self.at, self.signum = fault, at, signum
+        self.fault, self.at, self.signum, self.only_seed = fault, at, signum, only_seed
         self.count = 0
         self.evaluation = False
+        self.spared: bool | None = None  # decided by the first reset
 
     def reset(self, *, seed: int | None = None, options: Any = None) -> Any:
         if seed is not None and seed >= 10_000:
             self.evaluation = True
+        if self.spared is None:
+            self.spared = self.only_seed is not None and seed != self.only_seed
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action: Any) -> Any:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if self.evaluation:
+        if self.evaluation or self.spared:
             return obs, reward, terminated, truncated, info
         self.count += 1
         hit = self.count == self.at
@@ -57,8 +63,13 @@ class FaultWrapper(gym.Wrapper[Any, Any, Any, Any]):
         return obs, reward, terminated, truncated, info
 
 
-def make(fault: str = "none", at: int = 0, signum: int = int(signal.SIGINT)) -> gym.Env[Any, Any]:
-    return FaultWrapper(gym.make("Pendulum-v1"), fault, at, signum)
+def make(
+    fault: str = "none",
+    at: int = 0,
+    signum: int = int(signal.SIGINT),
+    only_seed: int | None = None,
+) -> gym.Env[Any, Any]:
+    return FaultWrapper(gym.make("Pendulum-v1"), fault, at, signum, only_seed)
 
 
 if ENV_ID not in gym.registry:

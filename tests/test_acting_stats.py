@@ -46,9 +46,9 @@ def make_learner(algo: str, **changes: object) -> EnsembleLearner:
 
 @pytest.fixture
 def critic_values(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[list[list[float]]]]:
-    """The Q matrices acting sees, one per call, in order."""
+    """The Q matrices acting sees, one per call, in order (of the one seed)."""
     queue: list[list[list[float]]] = []
-    monkeypatch.setattr(acting, "_critic_values", lambda *args: torch.tensor(queue.pop(0)))
+    monkeypatch.setattr(acting, "_critic_values", lambda *a: torch.tensor(queue.pop(0))[None])
     yield queue
     assert not queue, "not every Q matrix was used"
 
@@ -61,7 +61,7 @@ def act(learner: EnsembleLearner, steps: int) -> list[int]:
         state = learner.generator.get_state()
         action = acting.explore_action(learner, obs, training=True)
         learner.generator.set_state(state)
-        cands = acting._candidates(learner, obs.unsqueeze(0), 1).actions
+        cands = acting._candidates(learner, obs.view(1, 1, -1), 1).actions[0]
         chosen.append(int(torch.nonzero((cands == action).all(1))[0]))
     return chosen
 

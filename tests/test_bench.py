@@ -210,3 +210,17 @@ def test_bench_alternates_precisions_and_prints_their_ratio(
     assert second["ratio_to_first"] == pytest.approx(sorted(ratios)[1])
     assert "ratio_to_first" not in first
     assert "sac bfloat16 / float32 steps/s" in capsys.readouterr().out
+
+
+def test_bench_seeds_times_a_batched_process_against_lone_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "bench.json"
+    args = BenchArgs(algos=("ids",), env="Pendulum-v1", fill=40, warmup=1, steps=2, rounds=2,
+                     hidden_sizes=(8,), batch_size=8, device="cpu", sb3=False, json=out,
+                     seeds=3)  # fmt: skip
+    run_bench(args)
+    assert "3 seeds in one process" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())["seeds"]
+    assert row["algo"] == "ids" and row["seeds"] == 3 and len(row["round_ratios"]) == 2
+    assert row["batched_steps_per_s"] > 0 and row["lone_steps_per_s"] > 0 and row["ratio"] > 0

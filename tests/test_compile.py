@@ -11,8 +11,11 @@ from idsrl.learner import EnsembleLearner
 
 def test_compiled_updates_match_eager() -> None:
     def learner(compile: bool) -> EnsembleLearner:
+        # float32: the compiled path traces the plain-autograd forward, whose bfloat16 is
+        # the explicit kind, while the eager learner on an AMX CPU runs the implicit kind.
         config = Config(algo="ids", num_members=2, hidden_sizes=(16,), batch_size=8,
-                        learning_starts=0, steps=10, buffer_size=16, compile=compile)  # fmt: skip
+                        learning_starts=0, steps=10, buffer_size=16, compile=compile,
+                        matmul_dtype="float32")  # fmt: skip
         config = resolve(config)
         return EnsembleLearner(config, 3, 2, torch.device("cpu"))
 

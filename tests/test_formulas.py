@@ -236,3 +236,16 @@ def test_actor_and_temperature_losses_by_hand() -> None:
     # -log_alpha * (log_pi - 1): member 0 zero; member 1: -log2 * mean([-1, 0]) = log2 / 2
     got = fm.temperature_loss(log_alpha, log_pi, -1.0, mask).item()
     assert got == pytest.approx(math.log(2) / 2)
+
+
+def test_softplus_by_hand_and_at_any_tensor_length() -> None:
+    x = torch.tensor([-30.0, -1.0, 0.0, 2.0, 40.0])
+    by_hand = [math.exp(-30.0), math.log(1 + math.exp(-1.0)), math.log(2.0),
+               2.0 + math.log(1 + math.exp(-2.0)), 40.0]  # fmt: skip
+    assert fm.softplus(x).tolist() == pytest.approx(by_hand, rel=1e-6)
+    # The same element gives the same bits whatever the tensor's length (a seed's slice of
+    # a batched learner against its lone run), which torch's softplus kernel does not.
+    torch.set_num_threads(1)
+    y = torch.linspace(-6.0, 6.0, 96)
+    for n in (1, 5, 17, 36, 50):
+        assert torch.equal(fm.softplus(y[:n]), fm.softplus(y)[:n])

@@ -146,3 +146,26 @@ def test_variant_sweep_plots_one_line_per_variant(tmp_path: Path) -> None:
                              "config.json").read_text())["config"]  # fmt: skip
         assert config["ids_eta"] == float(variant[3:])
     assert (tmp_path / "Pendulum-v1-variants.png").stat().st_size > 1000
+
+
+def test_seeds_per_process_packs_a_cell_and_matches_lone_runs(tmp_path: Path) -> None:
+    """Seeds trained two to a process give their lone runs' metrics, bit for bit."""
+    import torch
+
+    torch.set_num_threads(1)
+    overrides = OVERRIDES.replace("}", ', "matmul_dtype": "float32"}')  # bitwise: float32
+    flags = ["sweep", "--envs", "Pendulum-v1", "--algos", "sac", "--seeds", "0", "1", "2",
+             "--steps", "80", "--threads-per-run", "1", "--overrides", overrides]  # fmt: skip
+    assert main([*flags, "--out", str(tmp_path / "lone")]) == 0
+    packed = tmp_path / "packed"
+    # Seed 2 alone first: the sweep then packs seeds 0 and 1 and skips seed 2.
+    assert main([*flags[:6], "2", *flags[9:], "--out", str(packed)]) == 0
+    assert main([*flags, "--seeds-per-process", "2", "--out", str(packed)]) == 0
+    timing = {"wall_time", "env_steps_per_s"}
+    for seed in (0, 1, 2):
+        runs = []
+        for root in ("lone", "packed"):
+            with open(tmp_path / root / "Pendulum-v1" / "sac" / f"seed{seed}" / "metrics.csv") as f:
+                runs.append([{k: v for k, v in r.items() if k not in timing}
+                             for r in csv.DictReader(f)])  # fmt: skip
+        assert runs[0] == runs[1] and [int(r["step"]) for r in runs[0]] == [40, 80]

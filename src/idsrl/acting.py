@@ -13,34 +13,46 @@ import torch
 from torch import Tensor
 
 from idsrl import formulas as fm
+from idsrl.acting_stats import ActingStats
 from idsrl.learner import EnsembleLearner
 
 
 @dataclass
 class _Proposals:
-    """The members' policies at one observation and the candidates sampled from them."""
+    """The members' policies at every seed's observation and the candidates sampled from
+    them (S seeds, N members each, k samples per member)."""
 
-    actions: Tensor  # [N * k, A], member-major
-    pre_tanh: Tensor  # [N, k, A]
-    mean: Tensor  # [N, 1, A]
-    log_std: Tensor  # [N, 1, A]
+    actions: Tensor  # [S, N * k, A], member-major
+    pre_tanh: Tensor  # [S * N, k, A]
+    mean: Tensor  # [S * N, 1, A]
+    log_std: Tensor  # [S * N, 1, A]
+
+    def of_seed(self, i: int, n: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Seed ``i``'s ``(pre_tanh, mean, log_std)``, ``[N, k, A]``, ``[N, 1, A]`` twice."""
+        rows = slice(i * n, (i + 1) * n)
+        return self.pre_tanh[rows], self.mean[rows], self.log_std[rows]
 
 
 def _candidates(learner: EnsembleLearner, obs: Tensor, k: int) -> _Proposals:
-    """``k`` sampled actions from every actor: ``[N * k, A]`` (member-major)."""
-    mean, log_std = learner.actor(obs)  # [N, 1, A]
-    noise = torch.randn(
-        (learner.n, k, learner.act_dim), generator=learner.generator, device=learner.device
-    )
+    """``k`` sampled actions from every actor of every seed at ``obs`` ``[S, 1, obs]``;
+    each seed draws its noise from its own generator."""
+    mean, log_std = learner.actor(learner._per_seed(obs, learner.n))  # [S*N, 1, A]
+    noise = torch.cat([
+        torch.randn((learner.n, k, learner.act_dim), generator=g, device=learner.device)
+        for g in learner.generators
+    ])  # fmt: skip
     pre_tanh = mean + log_std.exp() * noise
-    return _Proposals(torch.tanh(pre_tanh).reshape(-1, learner.act_dim), pre_tanh, mean, log_std)
+    actions = torch.tanh(pre_tanh).reshape(obs.shape[0], -1, learner.act_dim)
+    return _Proposals(actions, pre_tanh, mean, log_std)
 
 
 def _critic_values(learner: EnsembleLearner, obs: Tensor, actions: Tensor) -> Tensor:
-    """Every online critic at every action: ``[E, K]``."""
-    k = actions.shape[0]
-    acts = actions.unsqueeze(0).expand(learner.num_critics, -1, -1)
-    return learner.critic(obs.expand(k, -1), acts)
+    """Every online critic of a seed at that seed's actions ``[S, K, A]``: ``[S, E, K]``."""
+    seeds, k, _ = actions.shape
+    e = learner.num_critics
+    acts = actions.unsqueeze(1).expand(-1, e, -1, -1).reshape(seeds * e, k, -1)
+    q = learner.critic(learner._per_seed(obs.expand(-1, k, -1), e), acts)
+    return q.view(seeds, e, k)
 
 
 @torch.no_grad()
@@ -54,54 +66,78 @@ def explore_action(learner: EnsembleLearner, obs: Tensor, training: bool = False
     adds the step's diagnostics to ``learner.acting_stats`` (on the device; no random
     numbers are drawn and the action is the same either way).
     """
+    return explore_actions(learner, obs.unsqueeze(0), training)[0]
+
+
+@torch.no_grad()
+def explore_actions(learner: EnsembleLearner, obs: Tensor, training: bool = False) -> Tensor:
+    """:func:`explore_action` for every seed of a (batched) learner at once: ``obs``
+    ``[S, obs_dim]`` (seed ``i``'s observation in row ``i``) -> actions ``[S, A]``. The
+    network passes are batched over the seeds; each seed's rule, random numbers, running
+    scale and diagnostics are its own."""
     c = learner.config
-    obs = obs.unsqueeze(0)
+    seeds = obs.shape[0]
+    obs = obs.unsqueeze(1)  # [S, 1, obs]
+    chosen: list[Tensor] = []
     if c.explore == "sample":
-        member = torch.randint(learner.n, (), generator=learner.generator, device=learner.device)
+        members = [torch.randint(learner.n, (), generator=g, device=learner.device)
+                   for g in learner.generators]  # fmt: skip
         props = _candidates(learner, obs, 1)
-        action = props.actions[member]
+        chosen = members
     elif c.explore == "ids":
         props = _candidates(learner, obs, c.candidates_per_actor)
-        mu, var = fm.ensemble_mean_var(_critic_values(learner, obs, props.actions), dim=0)
-        scale: Tensor | float = 1.0  # eq. 6 itself: x / 1.0 is exact
-        if c.ids_scale == "sigma":
-            sigma_now = var.sqrt().mean()
-            running = learner.running_scale
-            scale = running.update(sigma_now) if training else running.peek(sigma_now)
-        delta, info = fm.scale_free_ids_terms(mu, var, c.ids_lambda, scale)
-        chosen = fm.information_ratio(delta, info, c.ids_eta).argmin()
-        action = props.actions[chosen]
-        if training:
-            s = scale if isinstance(scale, Tensor) else None
-            _record_choice(learner, mu, var, chosen, c.ids_lambda, (delta, info), s)
+        q = _critic_values(learner, obs, props.actions)
+        for i in range(seeds):
+            mu, var = fm.ensemble_mean_var(q[i], dim=0)
+            scale: Tensor | float = 1.0  # eq. 6 itself: x / 1.0 is exact
+            if c.ids_scale == "sigma":
+                sigma_now = var.sqrt().mean()
+                running = learner.seed_scales[i]
+                scale = running.update(sigma_now) if training else running.peek(sigma_now)
+            delta, info = fm.scale_free_ids_terms(mu, var, c.ids_lambda, scale)
+            chosen.append(fm.information_ratio(delta, info, c.ids_eta).argmin())
+            if training:
+                s = scale if isinstance(scale, Tensor) else None
+                _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i],
+                               c.ids_lambda, (delta, info), s)  # fmt: skip
     elif c.explore == "ucb":
         props = _candidates(learner, obs, 1)
         q = _critic_values(learner, obs, props.actions)
-        chosen = fm.ucb_scores(q, c.ucb_lambda).argmax()
-        action = props.actions[chosen]
-        if training:
-            _record_choice(learner, *fm.ensemble_mean_var(q, dim=0), chosen, c.ucb_lambda)
+        for i in range(seeds):
+            chosen.append(fm.ucb_scores(q[i], c.ucb_lambda).argmax())
+            if training:
+                mu, var = fm.ensemble_mean_var(q[i], dim=0)
+                _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i],
+                               c.ucb_lambda)  # fmt: skip
     else:
         raise ValueError(f"unknown exploration rule {c.explore!r}")
+    actions = torch.stack([props.actions[i, chosen[i]] for i in range(seeds)])
     if training:
-        _record_policy(learner, props, action)
-    return action
+        for i in range(seeds):
+            _record_policy(learner.seed_acting[i], learner.n, props.of_seed(i, learner.n),
+                           actions[i])  # fmt: skip
+    return actions
 
 
-def _record_policy(learner: EnsembleLearner, props: _Proposals, action: Tensor) -> None:
-    """The collapse diagnostics of one behaviour step (``acting_stats.POLICY_FIELDS``)."""
+def _record_policy(
+    stats: ActingStats, n: int, policy: tuple[Tensor, Tensor, Tensor], action: Tensor
+) -> None:
+    """The collapse diagnostics of one behaviour step (``acting_stats.POLICY_FIELDS``) of a
+    seed: its members' ``(pre_tanh, mean, log_std)`` and the executed action."""
+    pre_tanh, mean, log_std = policy
     values = [
-        fm.entropy_estimate(props.pre_tanh, props.mean, props.log_std).mean(),
-        props.log_std.exp().mean(),
+        fm.entropy_estimate(pre_tanh, mean, log_std).mean(),
+        log_std.exp().mean(),
         action.abs().mean(),
     ]
-    if learner.n > 1:
-        values.append(fm.action_spread(torch.tanh(props.mean[:, 0])))
-    learner.acting_stats.add_policy(torch.stack(values))
+    if n > 1:
+        values.append(fm.action_spread(torch.tanh(mean[:, 0])))
+    stats.add_policy(torch.stack(values))
 
 
 def _record_choice(
-    learner: EnsembleLearner,
+    stats: ActingStats,
+    eta: float,
     mu: Tensor,
     var: Tensor,
     chosen: Tensor,
@@ -110,8 +146,9 @@ def _record_choice(
     scale: Tensor | None = None,
 ) -> None:
     """What one IDS or UCB step chose among its candidates (``acting_stats.CHOICE_FIELDS``):
-    ``mu`` and ``var`` of eq. 3 ``[K]``, the pick, the rule's lambda; for IDS its ``Delta``
-    and ``I`` of every candidate (in units of s under ``--ids-scale sigma``) and that s."""
+    ``mu`` and ``var`` of eq. 3 ``[K]``, the pick, the rule's lambda; for IDS (weight
+    ``eta``) its ``Delta`` and ``I`` of every candidate (in units of s under ``--ids-scale
+    sigma``) and that s."""
     sigma = var.sqrt()
     values = [
         fm.picks_a_maximum(mu - lam * sigma, chosen),
@@ -121,11 +158,11 @@ def _record_choice(
         mu.abs().mean(),
     ]
     if ids_terms is not None:
-        d2, eta_info = ids_terms[0].pow(2), learner.config.ids_eta * ids_terms[1]
+        d2, eta_info = ids_terms[0].pow(2), eta * ids_terms[1]
         values += [d2[chosen], d2.mean(), eta_info[chosen], eta_info.mean()]
     if scale is not None:
         values.append(scale)
-    learner.acting_stats.add_choice(torch.stack(values))
+    stats.add_choice(torch.stack(values))
 
 
 @torch.no_grad()
@@ -136,9 +173,17 @@ def greedy_action(learner: EnsembleLearner, obs: Tensor) -> Tensor:
     ``tanh(mean_n)`` (the paper's evaluation); ``mean_action``: their mean (SUNRISE; SAC and
     REDQ, whose single actor makes it ``tanh(mean)``).
     """
-    mean, _ = learner.actor(obs.unsqueeze(0))
-    actions = torch.tanh(mean[:, 0])  # [N, A]
+    return greedy_actions(learner, obs.unsqueeze(0))[0]
+
+
+@torch.no_grad()
+def greedy_actions(learner: EnsembleLearner, obs: Tensor) -> Tensor:
+    """:func:`greedy_action` for every seed at once: ``[S, obs_dim]`` -> ``[S, A]``."""
+    seeds = obs.shape[0]
+    obs = obs.unsqueeze(1)
+    mean, _ = learner.actor(learner._per_seed(obs, learner.n))
+    actions = torch.tanh(mean[:, 0]).view(seeds, learner.n, -1)  # [S, N, A]
     if learner.config.eval_action == "mean_action" or learner.n == 1:
-        return actions.mean(0)
-    q = _critic_values(learner, obs.unsqueeze(0), actions)
-    return actions[q.mean(0).argmax()]
+        return torch.stack([actions[i].mean(0) for i in range(seeds)])
+    q = _critic_values(learner, obs, actions)
+    return torch.stack([actions[i, q[i].mean(0).argmax()] for i in range(seeds)])

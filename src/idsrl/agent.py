@@ -91,6 +91,9 @@ class TrainResult:
 def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> TrainResult:
     """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
     resolved = resolve(config)
+    if resolved.seeds is not None:
+        raise ConfigError("config.seeds trains several runs: call idsrl.train_seeds(config), "
+                          "which returns one TrainResult per seed")  # fmt: skip
     run_dir = None if resolved.out is None else Path(resolved.out)
     with contextlib.ExitStack() as stack:
         # One process per run directory: locked now if it exists, else once it is created.

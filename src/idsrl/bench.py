@@ -133,6 +133,11 @@ class BenchArgs:
     with Stable-Baselines3 SAC; an algorithm with neither runs one block."""
     sb3: bool = True
     """Also time Stable-Baselines3 SAC on the same task and settings when it is installed."""
+    seeds: int = 1
+    """With K > 1, also time one process of K seeds (idsrl train --seeds, one batched
+    learner) against K lone runs of those seeds, in alternating rounds, per algorithm and
+    precision: the ratio is the K lone runs' time for a block of steps each, one after
+    another, over the batched process's time for the same env steps."""
     json: Path | None = None
     """Write the results as JSON to this file."""
 
@@ -279,6 +284,62 @@ def bench_rounds(
     return rows, peer_row
 
 
+class SeedsTimer:
+    """A :class:`~idsrl.multiseed.SeedsTrainer` of ``seeds`` seeds, filled and warmed up
+    like :class:`AlgoTimer`; :meth:`run` returns the env steps of all seeds per second."""
+
+    def __init__(self, args: BenchArgs, algo: Algo, seeds: int, **changes: Any) -> None:
+        from idsrl.multiseed import SeedsTrainer
+
+        chosen = tuple(range(args.seed, args.seed + seeds))
+        self.trainer = trainer = SeedsTrainer(bench_config(args, algo, seeds=chosen, **changes))
+        while trainer.step < trainer.config.learning_starts:
+            trainer.env_step()
+        for _ in range(args.warmup):
+            trainer.env_step()
+            trainer.update()
+        self.seeds = seeds
+        self.elapsed = 0.0
+        self.steps = 0
+
+    def run(self, steps: int) -> float:
+        device = self.trainer.device
+        synchronize(device)
+        tick = time.perf_counter()
+        for _ in range(steps):
+            self.trainer.env_step()
+            self.trainer.update()
+        synchronize(device)
+        block = time.perf_counter() - tick
+        self.elapsed += block
+        self.steps += steps
+        return self.seeds * steps / block
+
+
+def bench_seeds(args: BenchArgs, algo: Algo, matmul_dtype: str) -> dict[str, Any]:
+    """``args.seeds`` seeds in one process against as many lone runs, alternating blocks of
+    ``args.steps`` steps (each lone run one block, one after another) for ``args.rounds``
+    rounds; the ratio of their total env-steps/s, median and range over the rounds."""
+    batched = SeedsTimer(args, algo, args.seeds, matmul_dtype=matmul_dtype)
+    lone = [AlgoTimer(args, algo, matmul_dtype=matmul_dtype, seed=args.seed + i)
+            for i in range(args.seeds)]  # fmt: skip
+    ratios, batched_rates, lone_rates = [], [], []
+    for _ in range(args.rounds):
+        rate = batched.run(args.steps)
+        lone_time = sum(args.steps / t.run(args.steps) for t in lone)
+        lone_rate = args.seeds * args.steps / lone_time
+        ratios.append(rate / lone_rate)
+        batched_rates.append(rate)
+        lone_rates.append(lone_rate)
+    batched.trainer.close()
+    return {
+        "algo": algo, "matmul_dtype": batched.trainer.config.matmul_dtype, "seeds": args.seeds,
+        "batched_steps_per_s": statistics.median(batched_rates),
+        "lone_steps_per_s": statistics.median(lone_rates),
+        "ratio": statistics.median(ratios), "round_ratios": ratios,
+    }  # fmt: skip
+
+
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """The printed table: one line per algorithm."""
     head = (
@@ -304,6 +365,8 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
     for name in ("steps", "rounds"):
         if getattr(args, name) < 1:
             raise ConfigError(f"bench --{name} must be at least 1, got {getattr(args, name)}")
+    if args.seeds < 1:
+        raise ConfigError(f"bench --seeds must be at least 1, got {args.seeds}")
     for name in ("fill", "warmup", "threads"):
         if getattr(args, name) < 0:
             raise ConfigError(f"bench --{name} must be >= 0, got {getattr(args, name)}")
@@ -350,6 +413,20 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
             f"(median of {len(q)} alternating rounds of {args.steps} steps; "
             f"min {min(q):.2f}, max {max(q):.2f}; idsrl in {rows_dtype(rows, 'sac')})"
         )
+    if args.seeds > 1:
+        seed_rows: list[dict[str, Any]] = []
+        result["seeds"] = seed_rows
+        for algo in args.algos:
+            for dtype in matmul_dtypes(args):
+                r = bench_seeds(args, algo, dtype)
+                seed_rows.append(r)
+                q = r["round_ratios"]
+                print(
+                    f"{algo} {r['matmul_dtype']}: {args.seeds} seeds in one process "
+                    f"{r['batched_steps_per_s']:.1f} env-steps/s in all, {args.seeds} lone runs "
+                    f"{r['lone_steps_per_s']:.1f}: {r['ratio']:.2f}x (median of {len(q)} "
+                    f"alternating rounds; min {min(q):.2f}, max {max(q):.2f})"
+                )
     if args.json is not None:
         atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
     return result

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,12 +125,14 @@ class ReplayBuffer:
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch_size: int) -> Batch:
-        """One uniform minibatch, shared by all members (their masks differ)."""
+        """One uniform minibatch, shared by all members (their masks differ). The mask is
+        made contiguous: a transposed view would lay out the products it enters column-major,
+        and their sums over the batch would round differently from a seed-axis batch's."""
         idx = torch.randint(self.size, (batch_size,), generator=self.generator, device=self.device)
         f = self.fields(self.storage[idx])
         return Batch(
             obs=f["obs"], act=f["act"], reward=f["reward"], next_obs=f["next_obs"],
-            terminated=f["terminated"], mask=f["mask"].T,
+            terminated=f["terminated"], mask=f["mask"].T.contiguous(),
         )  # fmt: skip
 
     def state_dict(self) -> dict[str, Any]:
@@ -159,3 +162,35 @@ class ReplayBuffer:
         self.ptr = int(state["ptr"])
         self.size = size
         self.generator.set_state(state["generator"])
+
+
+class SeedReplay:
+    """The replay buffers of S seeds trained in one process (one :class:`ReplayBuffer` each,
+    each with its own sampling generator), sampled as one seed-axis :class:`Batch`:
+    ``obs`` ``[S, B, obs]``, ``reward`` ``[S, B]``, ``mask`` ``[S, N, B]``."""
+
+    def __init__(self, buffers: Sequence[ReplayBuffer]) -> None:
+        if not buffers:
+            raise ValueError("SeedReplay needs at least one buffer")
+        self.buffers = list(buffers)
+        self._last: list[Batch] | None = None
+
+    def __len__(self) -> int:
+        return min(len(b) for b in self.buffers)
+
+    def sample(self, batch_size: int, active: Sequence[bool] | None = None) -> Batch:
+        """A new minibatch for every seed where ``active`` (None: all); a seed that sits out
+        gets its previous one again and its generator draws nothing."""
+        if active is None or self._last is None:
+            parts = [b.sample(batch_size) for b in self.buffers]
+        else:
+            previous = zip(self.buffers, active, self._last, strict=True)
+            parts = [b.sample(batch_size) if on else last for b, on, last in previous]
+        self._last = parts
+        return Batch(
+            obs=torch.stack([p.obs for p in parts]), act=torch.stack([p.act for p in parts]),
+            reward=torch.stack([p.reward for p in parts]),
+            next_obs=torch.stack([p.next_obs for p in parts]),
+            terminated=torch.stack([p.terminated for p in parts]),
+            mask=torch.stack([p.mask for p in parts]),
+        )  # fmt: skip

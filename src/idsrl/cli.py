@@ -52,21 +52,39 @@ class EvaluateCommand:
 def _train(cmd: TrainCommand) -> int:
     from idsrl.agent import train
 
+    if cmd.config.seeds is not None:
+        from idsrl.multiseed import train_seeds
+
+        results = train_seeds(cmd.config, resume=cmd.resume is not None,
+                              overwrite=cmd.overwrite)  # fmt: skip
+        for seed, result in zip(cmd.config.seeds, results, strict=True):
+            _print_result(result.metrics, cmd.config.eval_episodes, f"seed {seed}: ")
+        if results and results[0].metrics:
+            total = sum(r.metrics[-1]["env_steps_per_s"] for r in results)
+            print(f"{len(results)} seeds in one process: {total:.0f} env-steps/s in all")
+        if cmd.config.out is not None:
+            print(f"runs saved in {cmd.config.out}/seed<k> (metrics.csv, tb/, checkpoints/)")
+        return 0
     result = train(cmd.config, resume=cmd.resume is not None, overwrite=cmd.overwrite)
-    if result.metrics:
-        last = result.metrics[-1]
-        dense = ""
-        if last["eval_dense_return_mean"] != last["eval_return_mean"]:
-            dense = f" (dense {last['eval_dense_return_mean']:.1f})"
-        print(
-            f"final evaluation at step {int(last['step'])}: return "
-            f"{last['eval_return_mean']:.1f} ± {last['eval_return_std']:.1f}{dense} over "
-            f"{cmd.config.eval_episodes} episodes; realised UTD {last['utd']:.2f}; "
-            f"{last['env_steps_per_s']:.0f} env-steps/s"
-        )
+    _print_result(result.metrics, cmd.config.eval_episodes)
     if result.run_dir is not None:
         print(f"run saved in {result.run_dir} (metrics.csv, tb/, checkpoints/)")
     return 0
+
+
+def _print_result(metrics: list[dict[str, float]], episodes: int, prefix: str = "") -> None:
+    if not metrics:
+        return
+    last = metrics[-1]
+    dense = ""
+    if last["eval_dense_return_mean"] != last["eval_return_mean"]:
+        dense = f" (dense {last['eval_dense_return_mean']:.1f})"
+    print(
+        f"{prefix}final evaluation at step {int(last['step'])}: return "
+        f"{last['eval_return_mean']:.1f} ± {last['eval_return_std']:.1f}{dense} over "
+        f"{episodes} episodes; realised UTD {last['utd']:.2f}; "
+        f"{last['env_steps_per_s']:.0f} env-steps/s"
+    )
 
 
 def _evaluate(cmd: EvaluateCommand) -> int:
@@ -104,9 +122,11 @@ def _train_defaults(argv: Sequence[str]) -> TrainCommand | None:
                           "its saved config)")  # fmt: skip
     if resume is not None:
         from idsrl.agent import resume_config
+        from idsrl.multiseed import is_seeds_root, resume_seeds_config
 
-        config = resume_config(Path(resume))
-        return TrainCommand(config=config, resume=Path(resume))
+        root = Path(resume)
+        config = resume_seeds_config(root) if is_seeds_root(root) else resume_config(root)
+        return TrainCommand(config=config, resume=root)
     if config_file is not None:
         from idsrl.config import load_json
 

@@ -65,6 +65,10 @@ class Config:
     """Environment steps to train for (in total, counting a resumed run's earlier steps)."""
     seed: int = 0
     """Seed of every random number generator (networks, replay sampling, env, exploration)."""
+    seeds: tuple[int, ...] | None = None
+    """Train these seeds side by side in one process, one batched learner (e.g. --seeds 0 1
+    2 3): each is the run of its seed in OUT/seed<k>/, as a lone run's directory; replaces
+    --seed."""
     out: Path | None = None
     """Run directory (metrics.csv, TensorBoard events, config.json, checkpoints)."""
     device: str = "auto"
@@ -85,16 +89,16 @@ class Config:
     threads: int = 0
     """torch intra-op CPU threads (torch.set_num_threads) for the run; 0 leaves torch's
     default. On a CPU shared with other jobs, 1 is much faster (docs/performance.md)."""
-    matmul_dtype: Literal["auto", "float32", "bfloat16"] = "float32"
+    matmul_dtype: Literal["auto", "float32", "bfloat16"] = "auto"
     """Precision of the matrix products, where nearly all the FLOPs are. 'bfloat16': products
     of bfloat16-rounded inputs with float32 accumulation, while the weights, their gradients,
     the optimizer, losses and targets stay float32 (on a CPU with AMX or AVX512-BF16 through
     oneDNN's bfloat16 mode for float32 matmuls; on CUDA with bfloat16 copies of the weights
     cast once per optimizer step). 'auto': bfloat16 on CPUs with AMX or AVX512-BF16 and on
     CUDA GPUs of compute capability >= 8.0, float32 elsewhere; config.json records the
-    resolved value and a resumed run keeps it. Results differ from float32 at bfloat16
-    rounding (~3 significant digits); docs/performance.md has the speed and the learning
-    check."""
+    resolved value and a resumed run keeps it. The default since the 50K-step learning check
+    of issue 11 (3 seeds per precision, docs/results/bf16/); 'float32' is one flag away.
+    Results differ from float32 at bfloat16 rounding (~3 significant digits)."""
 
     # --- ensemble (SPEC §1) -------------------------------------------------------------
     num_members: int | None = None
@@ -218,6 +222,8 @@ def resolve(config: Config) -> Config:
         if values[name] is None:
             values[name] = value
     values["hidden_sizes"] = tuple(values["hidden_sizes"])
+    if values["seeds"] is not None:
+        values["seeds"] = tuple(values["seeds"])
     resolved = Config(**values)
     validate(resolved)
     return resolved
@@ -250,6 +256,11 @@ def validate(c: Config) -> None:
         if isinstance(value, float):
             need(math.isfinite(value), f"{f.name} must be finite, got {value}")
     need(0 <= c.seed < MAX_SEED, f"seed must be in [0, 2**62), got {c.seed}")
+    if c.seeds is not None:
+        need(len(c.seeds) >= 1, "seeds must name at least one seed")
+        need(len(set(c.seeds)) == len(c.seeds), f"seeds must be distinct, got {list(c.seeds)}")
+        bad = [s for s in c.seeds if not 0 <= s < MAX_SEED]
+        need(not bad, f"seeds must be in [0, 2**62), got {bad[0] if bad else ''}")
     need(isinstance(c.env, str) and c.env.strip() != "", "env must be a Gymnasium env id")
 
     n, per = c.num_members, c.critics_per_member
@@ -326,8 +337,9 @@ def from_json_dict(values: dict[str, Any]) -> Config:
     values = dict(values)
     if isinstance(values.get("out"), str):
         values["out"] = Path(values["out"])
-    if isinstance(values.get("hidden_sizes"), list):
-        values["hidden_sizes"] = tuple(values["hidden_sizes"])
+    for name in ("hidden_sizes", "seeds"):
+        if isinstance(values.get(name), list):
+            values[name] = tuple(values[name])
     config = Config(**values)
     check_types(config)
     return config

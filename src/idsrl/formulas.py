@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 _LOG2 = math.log(2.0)
@@ -104,8 +103,19 @@ def squashed_gaussian_log_prob(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) 
     """
     z = (pre_tanh - mean) * torch.exp(-log_std)
     gaussian = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-    log_det = 2.0 * (_LOG2 - pre_tanh - F.softplus(-2.0 * pre_tanh))
+    log_det = 2.0 * (_LOG2 - pre_tanh - softplus(-2.0 * pre_tanh))
     return (gaussian - log_det).sum(-1)
+
+
+def softplus(x: Tensor) -> Tensor:
+    """``log(1 + e^x)`` as ``max(x, 0) + log1p(e^-|x|)``, finite for every finite ``x``.
+
+    Written out rather than ``torch.nn.functional.softplus``, whose CPU kernel rounds an
+    element differently in its vectorised body and its scalar tail: its result then depends
+    on the tensor's length, and one seed of a batched learner (``--seeds``) would not compute
+    what it computes alone. These elementwise ops round the same at any length (tested).
+    """
+    return x.clamp(min=0.0) + torch.log1p(torch.exp(-x.abs()))
 
 
 def entropy_estimate(pre_tanh: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:

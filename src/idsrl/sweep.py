@@ -94,6 +94,9 @@ class SweepArgs:
     """CPUs Ray reserves for each run."""
     ray_gpus_per_run: float = 0.0
     """GPUs Ray reserves for each run (a fraction shares one GPU)."""
+    seeds_per_process: int = 1
+    """Train up to this many seeds of one grid cell (algo, env, sparsity, variant) in one
+    process, one batched learner (idsrl train --seeds); each still in its seed<k>/."""
     dry_run: bool = False
     """List the runs and their state without training."""
 
@@ -148,7 +151,9 @@ def run_state(config: Config) -> str:
 
 
 def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
-    """Train (or resume) one run; module-level so a process pool or Ray can call it."""
+    """Train (or resume) one run, or with ``seeds`` the seeds of one cell in one process
+    (``out`` is then the cell's directory); module-level so a process pool or Ray can call
+    it."""
     import torch
 
     from idsrl.agent import train
@@ -156,12 +161,47 @@ def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
     if threads > 0:
         torch.set_num_threads(threads)
     config = from_json_dict(values)
+    if config.seeds is not None:
+        from idsrl.multiseed import seed_configs, train_seeds
+
+        states = {run_state(c) for c in seed_configs(config)}
+        assert len(states) == 1, states  # packed by _pack: all new or all partial
+        results = train_seeds(config, resume=states == {"partial"}, overwrite=states == {"new"})
+        finals = [r.metrics[-1]["eval_return_mean"] if r.metrics else None for r in results]
+        return {"out": values["out"], "state": f"trained {len(results)} seeds", "final": finals}
     state = run_state(config)
     if state == "done":
         return {"out": values["out"], "state": "skipped"}
     result = train(config, resume=state == "partial", overwrite=state == "new")
     last = result.metrics[-1] if result.metrics else {}
     return {"out": values["out"], "state": "trained", "final": last.get("eval_return_mean")}
+
+
+def _pack(configs: list[Config], states: list[str], per_process: int) -> list[Config]:
+    """The jobs of the unfinished runs: with ``per_process`` > 1, the new runs of one grid
+    cell in groups of up to that many seeds (one ``--seeds`` process each), and likewise its
+    partial ones; every other run alone. Seed-by-seed order is kept for lone runs."""
+    todo = [(c, s) for c, s in zip(configs, states, strict=True) if s != "done"]
+    if per_process <= 1:
+        return [c for c, _ in todo]
+    from idsrl.checkpoint import list_checkpoints
+
+    cells: dict[tuple[Path, str], list[Config]] = {}
+    for c, state in todo:
+        assert c.out is not None
+        if state == "partial":  # resumed together only from the same step
+            state = list_checkpoints(c.out)[0].name
+        cells.setdefault((Path(c.out).parent, state), []).append(c)
+    jobs = []
+    for (cell, _), runs in cells.items():
+        for start in range(0, len(runs), per_process):
+            group = runs[start : start + per_process]
+            if len(group) == 1:
+                jobs.append(group[0])
+            else:
+                seeds = tuple(c.seed for c in group)
+                jobs.append(dataclasses.replace(group[0], seeds=seeds, out=cell))
+    return jobs
 
 
 def _run_pool(
@@ -201,15 +241,19 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     states = [run_state(c) for c in configs]
     for config, state in zip(configs, states, strict=True):
         print(f"{state:8s} {config.out}")
-    todo = [to_json_dict(c) for c, s in zip(configs, states, strict=True) if s != "done"]
-    print(f"{len(configs)} runs, {len(todo)} to train ({args.backend} backend)")
+    if args.seeds_per_process < 1:
+        raise ConfigError(f"seeds_per_process must be >= 1, got {args.seeds_per_process}")
+    todo = [to_json_dict(c) for c in _pack(configs, states, args.seeds_per_process)]
+    runs = sum(1 for s in states if s != "done")
+    print(f"{len(configs)} runs, {runs} to train in {len(todo)} processes ({args.backend} "
+          "backend)")  # fmt: skip
     if args.dry_run or not todo:
         if not args.dry_run:
             plot_sweep(configs, _variants(args))
         return configs
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(todo), unit="run", desc="sweep")
+    bar = tqdm(total=len(todo), unit="job", desc="sweep")
 
     def report(result: dict[str, Any]) -> None:
         bar.update(1)
