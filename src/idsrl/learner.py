@@ -301,7 +301,7 @@ class EnsembleLearner:
         weight = None
         assert c.backup_temperature is not None
         if c.backup_temperature > 0:
-            std = torch.stack([
+            std = _stack([
                 fm.ensemble_mean_var(next_q[i].reshape(-1, batch_size), dim=0)[1].sqrt()
                 for i in range(seeds)
             ])  # fmt: skip
@@ -321,7 +321,7 @@ class EnsembleLearner:
         act = seed_batch.act.unsqueeze(1).expand(-1, self.num_critics, -1, -1)
         q = self._critic_fn(obs, act.reshape(-1, *act.shape[2:]))  # [S*E, B]
         q_seed = q.view(seeds, self.n, self.per, -1)
-        losses = torch.stack([
+        losses = _stack([
             fm.critic_loss(q_seed[i], y[i], seed_batch.mask[i], c.loss_normalization,
                            None if weight is None else weight[i])
             for i in range(seeds)
@@ -343,13 +343,13 @@ class EnsembleLearner:
             for i in (i for i, on_i in enumerate(active) if on_i):
                 rows = slice(i * e, (i + 1) * e)
                 polyak_update([t[rows] for t in target], [o[rows] for o in online], c.tau)
-        v = torch.stack([fm.target_variance(y[i]) for i in range(seeds)])
+        v = _stack([fm.target_variance(y[i]) for i in range(seeds)])
         with torch.no_grad():
             st = self.stats
-            q_std = torch.stack([fm.ensemble_mean_var(q_seed[i].reshape(self.num_critics, -1),
-                                                      dim=0)[1].sqrt().mean()
-                                 for i in range(seeds)])  # fmt: skip
-            q_mean = torch.stack([q_seed[i].mean() for i in range(seeds)])
+            q_std = _stack([fm.ensemble_mean_var(q_seed[i].reshape(self.num_critics, -1),
+                                                 dim=0)[1].sqrt().mean()
+                            for i in range(seeds)])  # fmt: skip
+            q_mean = _stack([q_seed[i].mean() for i in range(seeds)])
             values: tuple[Tensor, ...] = (losses.detach(), v, q_mean, q_std)
             if plain:
                 values = tuple(x[0] for x in values)
@@ -399,7 +399,7 @@ class EnsembleLearner:
                 log_alpha[i], log_pi[i].detach(), self.target_entropy, sb.mask[i],
                 c.loss_normalization,
             ))  # fmt: skip
-        loss, a_loss = torch.stack(losses), torch.stack(a_losses)
+        loss, a_loss = _stack(losses), _stack(a_losses)
         # One backward pass for both: the actor loss holds alpha constant and the temperature
         # loss log_pi, so each loss's gradient reaches only its own parameters.
         self.actor_opt.zero_grad(set_to_none=True)
@@ -654,3 +654,8 @@ def _masked_sum(values: Tensor, on: Tensor | None) -> Tensor:
     """The sum of the ``on`` entries of ``values`` (all without a mask): a seed that sits
     out adds nothing, so its gradients are zeros."""
     return values.sum() if on is None else torch.where(on, values, 0.0).sum()
+
+
+def _stack(values: list[Tensor]) -> Tensor:
+    """``torch.stack(values)``; one value as a view (no copy kernel on the one-run path)."""
+    return values[0].unsqueeze(0) if len(values) == 1 else torch.stack(values)
