@@ -73,10 +73,12 @@ def test_process_pool_sweep_trains_skips_and_resumes(tmp_path: Path) -> None:
         assert [int(r["step"]) for r in csv.DictReader(handle)] == [40, 80, 120]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
 def test_ray_backend_without_ray_is_a_clear_error(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if ray were not installed
     code = main(
         [
             "sweep",
@@ -169,3 +171,26 @@ def test_seeds_per_process_packs_a_cell_and_matches_lone_runs(tmp_path: Path) ->
                 runs.append([{k: v for k, v in r.items() if k not in timing}
                              for r in csv.DictReader(f)])  # fmt: skip
         assert runs[0] == runs[1] and [int(r["step"]) for r in runs[0]] == [40, 80]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the ray extra")
+def test_ray_backend_runs_a_sweep_with_a_multi_seed_process(tmp_path: Path) -> None:
+    """A local Ray (127.0.0.1 only) runs two jobs: seeds 0 and 1 in one --seeds process and
+    seed 2 alone; every run finishes and a second sweep skips them all."""
+    import ray
+
+    flags = ["sweep", "--out", str(tmp_path), "--envs", "Pendulum-v1", "--algos", "sac",
+             "--seeds", "0", "1", "2", "--steps", "80", "--seeds-per-process", "2",
+             "--backend", "ray", "--ray-cpus-per-run", "1", "--overrides", OVERRIDES]  # fmt: skip
+    try:
+        assert main(flags) == 0
+        configs = expand(SweepArgs(out=tmp_path, envs=["Pendulum-v1"], algos=["sac"],
+                                   seeds=[0, 1, 2], steps=80,
+                                   overrides=json.loads(OVERRIDES)))  # fmt: skip
+        assert [run_state(c) for c in configs] == ["done"] * 3
+        for c in configs:
+            with open(Path(str(c.out)) / "metrics.csv") as handle:
+                assert [int(r["step"]) for r in csv.DictReader(handle)] == [40, 80]
+        assert main(flags) == 0  # nothing left to train
+    finally:
+        ray.shutdown()

@@ -89,7 +89,8 @@ class SweepArgs:
     threads_per_run: int = 0
     """torch threads of each run (0: cores / workers)."""
     ray_address: str | None = None
-    """Ray cluster address (None: start or join a local Ray instance)."""
+    """Ray cluster address (None: start or join a Ray instance on this machine, bound to
+    127.0.0.1, without the dashboard)."""
     ray_cpus_per_run: float = 1.0
     """CPUs Ray reserves for each run."""
     ray_gpus_per_run: float = 0.0
@@ -223,7 +224,13 @@ def _run_ray(jobs: list[dict[str, Any]], args: SweepArgs, report: Callable[[Any]
         import ray
     except ImportError as exc:
         raise ConfigError("--backend ray needs ray: pip install 'ray>=2.9'") from exc
-    ray.init(address=args.ray_address, ignore_reinit_error=True)
+    if args.ray_address is None:
+        # Start (or join) a Ray instance on this machine, reachable on localhost only, with no
+        # dashboard.
+        ray.init(ignore_reinit_error=True, include_dashboard=False,
+                 _node_ip_address="127.0.0.1")  # fmt: skip
+    else:
+        ray.init(address=args.ray_address, ignore_reinit_error=True)
     remote = ray.remote(num_cpus=args.ray_cpus_per_run, num_gpus=args.ray_gpus_per_run)(run_one)
     threads = max(1, int(args.ray_cpus_per_run))
     pending = [remote.remote(j, threads) for j in jobs]
