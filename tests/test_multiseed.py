@@ -92,3 +92,8 @@ def test_seeds_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     assert main(["train", *FLAGS, "--seeds", "1", "--steps", "80", "--out", str(tmp_path)]) == 0
     assert main(["train", *FLAGS, "--seeds", "1", "--out", str(tmp_path)]) == 2
     assert "already holds a run" in capsys.readouterr().err
+    # A config that fails to build (an unknown env) creates no run directory.
+    fresh = tmp_path / "fresh"
+    assert main(["train", *FLAGS, "--env", "NoSuchEnv-v0", "--seeds", "1", "2",
+                 "--out", str(fresh)]) == 2  # fmt: skip
+    assert not fresh.exists()

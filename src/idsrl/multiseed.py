@@ -23,7 +23,7 @@ import torch
 
 from idsrl import acting
 from idsrl.buffer import Batch, ReplayBuffer, SeedReplay
-from idsrl.checkpoint import checkpoint_path, list_checkpoints, read_checkpoint
+from idsrl.checkpoint import checkpoint_path, list_checkpoints, load_latest, read_checkpoint
 from idsrl.config import Config, from_json_dict, resolve
 from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import CheckpointError, ConfigError, NonFiniteError
@@ -427,28 +427,36 @@ def train_seeds(config: Config, *, resume: bool = False, overwrite: bool = False
     per_seed = seed_configs(resolved)
     dirs = [None if c.out is None else Path(c.out) for c in per_seed]
     with contextlib.ExitStack() as stack:
-        for d in dirs:
-            if d is not None:
-                d.mkdir(parents=True, exist_ok=True)
+        # One process per run directory: those that exist are locked now, the others once
+        # everything is built, so that a config that fails to build creates no directory.
+        locked = [d is not None and d.is_dir() for d in dirs]
+        for d, lock in zip(dirs, locked, strict=True):
+            if lock:
+                assert d is not None
                 stack.enter_context(run_lock(d))
+        saved_dtype = None
         for c, d in zip(per_seed, dirs, strict=True):
             if d is None:
                 continue
             if resume:
                 _check_resumable(d)
-                saved = read_checkpoint(list_checkpoints(d)[0])["config"]
+                saved = load_latest(d)[0]["config"]  # falls back past an unreadable newest
+                saved_dtype = saved_dtype or saved.get("matmul_dtype", "float32")
                 if c.matmul_dtype == "auto":
                     c = dataclasses.replace(c, matmul_dtype=saved.get("matmul_dtype", "float32"))
                 _check_same_run(resolve(from_json_dict(saved)), c)
             elif any((d / name).exists() for name in RUN_FILES) and not overwrite:
                 raise ConfigError(f"{d} already holds a run; pass --resume to continue it or "
                                   "--overwrite to replace it")  # fmt: skip
-        if resume and resolved.matmul_dtype == "auto" and dirs[0] is not None:
-            saved = read_checkpoint(list_checkpoints(dirs[0])[0])["config"]
-            resolved = dataclasses.replace(resolved, matmul_dtype=saved.get("matmul_dtype",
-                                                                            "float32"))  # fmt: skip
+        if saved_dtype is not None and resolved.matmul_dtype == "auto":
+            # A resumed run keeps the precision it was started with.
+            resolved = dataclasses.replace(resolved, matmul_dtype=saved_dtype)
         trainer = SeedsTrainer(resolved, resume=resume)
         try:
+            for d, lock in zip(dirs, locked, strict=True):
+                if d is not None and not lock:
+                    d.mkdir(parents=True, exist_ok=True)
+                    stack.enter_context(run_lock(d))
             if overwrite and not resume:
                 for d in dirs:
                     if d is not None:
