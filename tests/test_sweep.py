@@ -194,3 +194,17 @@ def test_ray_backend_runs_a_sweep_with_a_multi_seed_process(tmp_path: Path) -> N
         assert main(flags) == 0  # nothing left to train
     finally:
         ray.shutdown()
+
+
+def test_a_run_kept_as_metrics_only_counts_as_done(tmp_path: Path) -> None:
+    """The results tree keeps finished runs as config.json + metrics.csv: a sweep over it
+    skips them, and a run whose metrics stop short is new (it has no checkpoint)."""
+    (config,) = expand(SweepArgs(out=tmp_path, envs=["Pendulum-v1"], algos=["sac"], seeds=[0],
+                                 steps=80, overrides=json.loads(OVERRIDES)))  # fmt: skip
+    run = Path(str(config.out))
+    run.mkdir(parents=True)
+    assert run_state(config) == "new"
+    (run / "metrics.csv").write_text("step,eval_return_mean\n40,1.0\n")
+    assert run_state(config) == "new"
+    (run / "metrics.csv").write_text("step,eval_return_mean\n40,1.0\n80,2.0\n")
+    assert run_state(config) == "done"

@@ -140,15 +140,33 @@ def expand(args: SweepArgs) -> list[Config]:
 
 
 def run_state(config: Config) -> str:
-    """'done', 'partial' (has a checkpoint short of the goal) or 'new'."""
+    """'done', 'partial' (has a checkpoint short of the goal) or 'new'. A run whose
+    metrics.csv reaches ``steps`` is done even without checkpoints (a finished run kept as
+    config.json and metrics.csv only, as the results tree in git keeps it), so it is never
+    trained over."""
     from idsrl.checkpoint import list_checkpoints
 
     assert config.out is not None
     found = list_checkpoints(config.out)
     if not found:
-        return "new"
+        return "done" if _logged_step(Path(config.out)) >= config.steps else "new"
     step = int(found[0].stem.split("-")[1])
     return "done" if step >= config.steps else "partial"
+
+
+def _logged_step(run_dir: Path) -> int:
+    """The step of the last row of ``run_dir``'s metrics.csv (0 without one)."""
+    import csv
+
+    metrics = run_dir / "metrics.csv"
+    if not metrics.is_file():
+        return 0
+    with open(metrics) as handle:
+        rows = list(csv.DictReader(handle))
+    try:
+        return int(float(rows[-1]["step"])) if rows else 0
+    except (KeyError, ValueError):
+        return 0
 
 
 def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
