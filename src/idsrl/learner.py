@@ -326,7 +326,9 @@ class EnsembleLearner:
                            None if weight is None else weight[i])
             for i in range(seeds)
         ])  # fmt: skip
-        on = None if active is None else torch.tensor(active, device=self.device)
+        # A mask only when some seed sits out (no tensor built per update otherwise).
+        some_out = active is not None and not all(active)
+        on = torch.tensor(active, device=self.device) if some_out else None
         self.critic_opt.zero_grad(set_to_none=True)
         (losses[0] if seeds == 1 and on is None else _masked_sum(losses, on)).backward()
         if self.batched:

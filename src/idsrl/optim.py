@@ -52,6 +52,7 @@ class SlotAdam:
                     "along its first dimension"
                 )
         self.slots = slots
+        self._blocks = [p.shape[0] // slots for p in self.params]  # rows of one slot
         self.lr, self.betas, self.eps = lr, betas, eps
         device = self.params[0].device if self.params else torch.device("cpu")
         self.fused = fused if fused is not None else _fused_available(device)
@@ -68,10 +69,6 @@ class SlotAdam:
             elif p.grad is not None:
                 p.grad.zero_()
 
-    def _per_slot(self, values: Tensor, p: Tensor) -> Tensor:
-        """``values`` ``[S]`` shaped to broadcast against ``p`` viewed as ``[S, rest...]``."""
-        return values.view(self.slots, *([1] * p.dim()))
-
     @torch.no_grad()
     def step(self, active: Sequence[bool] | None = None) -> None:
         """One Adam step of the slots where ``active`` (None: all of them).
@@ -87,21 +84,21 @@ class SlotAdam:
         for slot in range(self.slots):
             if active is not None and not active[slot]:
                 continue
-            block = [(p, m, v) for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq,
-                                                  strict=True) if p.grad is not None]  # fmt: skip
-            if not block:
+            rows = [(p, p.grad, m, v, slice(slot * b, (slot + 1) * b))
+                    for p, m, v, b in zip(self.params, self.exp_avg, self.exp_avg_sq,
+                                          self._blocks, strict=True)
+                    if p.grad is not None]  # fmt: skip
+            if not rows:
                 continue
-            rows = [slice(slot * (p.shape[0] // self.slots), (slot + 1) * (p.shape[0] //
-                          self.slots)) for p, _, _ in block]  # fmt: skip
             step = self.slot_steps[slot]
             step += 1.0
             torch._fused_adam_(
-                [p[r] for (p, _, _), r in zip(block, rows, strict=True)],
-                [p.grad[r] for (p, _, _), r in zip(block, rows, strict=True)],  # type: ignore[index]
-                [m[r] for (_, m, _), r in zip(block, rows, strict=True)],
-                [v[r] for (_, _, v), r in zip(block, rows, strict=True)],
+                [p[r] for p, _, _, _, r in rows],
+                [g[r] for _, g, _, _, r in rows],
+                [m[r] for _, _, m, _, r in rows],
+                [v[r] for _, _, _, v, r in rows],
                 [],
-                [step] * len(block),
+                [step] * len(rows),
                 amsgrad=False, lr=self.lr, beta1=beta1, beta2=beta2, weight_decay=0.0,
                 eps=self.eps, maximize=False, grad_scale=None, found_inf=None,
             )  # fmt: skip
