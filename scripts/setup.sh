@@ -10,4 +10,4 @@ fi
 python -m pip install -q --upgrade pip
 # The CPU build first: a bare "torch" requirement would pull a multi-GB CUDA build.
 python -c "import torch" 2>/dev/null || python -m pip install -q "torch==2.13.0"
-python -m pip install -q -e ".[dev,plot]"
+python -m pip install -q -e ".[dev,plot,video,bench]"

@@ -89,6 +89,7 @@ def test_calibrate_help_lists_its_flags(capsys: pytest.CaptureFixture[str]) -> N
 
 
 def test_plot_aggregates_seeds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("matplotlib", reason="the plot extra (matplotlib) is not installed")
     runs = []
     for seed in (0, 1):
         out = tmp_path / f"s{seed}"
@@ -132,3 +133,41 @@ def test_plot_groups_by_config_fields(tmp_path: Path) -> None:
     ]  # fmt: skip
     with pytest.raises(ConfigError, match="no field 'nope'"):
         read_run(runs[0], "eval_return_mean", ("nope",))
+
+
+def test_table_command_prints_and_writes_markdown(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    runs = tmp_path / "runs"
+    for seed in (0, 1):
+        out = runs / "Pendulum-v1" / "sac" / f"seed{seed}"
+        assert main(["train", "--algo", "sac", *TINY, "--seed", str(seed), "--out", str(out)]) == 0
+    capsys.readouterr()
+    table = tmp_path / "table.md"
+    assert main(["table", str(runs), "--steps", "120", "--out", str(table)]) == 0
+    printed = capsys.readouterr().out
+    assert "| sac |" in printed and "(n=2)" in printed and "Pendulum-v1 @120" in printed
+    assert table.read_text() in printed
+    assert main(["table", str(tmp_path / "nothing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_evaluate_video_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("imageio", reason="the video extra (imageio) is not installed")
+    out = tmp_path / "run"
+    tiny = [*TINY[:1], "InvertedPendulum-v5", *TINY[2:]]
+    assert main(["train", "--algo", "sac", *tiny, "--out", str(out)]) == 0
+    assert main(["evaluate", str(out), "--video", str(tmp_path / "a.avi")]) == 2
+    assert "must end in .gif or .mp4" in capsys.readouterr().err
+    from idsrl.errors import EnvError
+    from idsrl.video import select_gl_backend
+
+    try:
+        select_gl_backend()
+    except EnvError as exc:
+        pytest.skip(f"no offscreen OpenGL here: {exc}")
+    gif = tmp_path / "a.gif"
+    code = main(["evaluate", str(out), "--episodes", "1", "--video", str(gif),
+                 "--video-size", "64", "48"])  # fmt: skip
+    assert code == 0 and gif.stat().st_size > 0
+    assert f"wrote {gif}" in capsys.readouterr().out

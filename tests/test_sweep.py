@@ -66,7 +66,8 @@ def test_process_pool_sweep_trains_skips_and_resumes(tmp_path: Path) -> None:
         assert c.out is not None
         with open(Path(c.out) / "metrics.csv") as handle:
             assert [int(r["step"]) for r in csv.DictReader(handle)] == [40, 80]
-    assert (tmp_path / "Pendulum-v1" / "curves.png").is_file()
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (tmp_path / "Pendulum-v1" / "curves.png").is_file()
     # A longer goal resumes every run from its checkpoint instead of starting over.
     assert main([*flags[:-4], "--steps", "120", "--workers", "1", "--overrides", OVERRIDES]) == 0
     with open(tmp_path / "Pendulum-v1" / "ids" / "seed0" / "metrics.csv") as handle:
@@ -208,3 +209,53 @@ def test_a_run_kept_as_metrics_only_counts_as_done(tmp_path: Path) -> None:
     assert run_state(config) == "new"
     (run / "metrics.csv").write_text("step,eval_return_mean\n40,1.0\n80,2.0\n")
     assert run_state(config) == "done"
+
+
+def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path) -> None:
+    from idsrl.sweep import external_algo
+
+    configs = expand(SweepArgs(out=tmp_path, preset="study"))
+    names = [str(c.out.relative_to(tmp_path)) for c in configs if c.out is not None]
+    # Stage 1 (ids, sac; dense and sparse Hopper), seed-major inside the stage ...
+    assert names[:4] == ["Hopper-v5/ids/seed0", "Hopper-v5/sac/seed0",
+                         "Hopper-v5-sparse0.9/ids/seed0",
+                         "Hopper-v5-sparse0.9/sac/seed0"]  # fmt: skip
+    assert names[4] == "Hopper-v5/ids/seed1" and len(configs) == 12 + 3 + 12 + 6
+    # ... then the SB3 reference on dense Hopper, sunrise and ids-fixed, sparse Walker2d.
+    assert names[12:15] == [f"Hopper-v5/sb3-sac/seed{k}" for k in range(3)]
+    assert {n.split("/")[1] for n in names[15:27]} == {"sunrise", "ids-fixed"}
+    assert {n.split("/")[0] for n in names[27:]} == {"Walker2d-v5-sparse0.9"}
+    sb3 = configs[12]
+    assert sb3.algo == "sac" and external_algo(sb3) == "sb3-sac"
+    assert external_algo(configs[0]) is None
+    assert {(c.steps, c.eval_every, c.eval_episodes, c.tensorboard) for c in configs} == {
+        (100_000, 5000, 10, False)
+    }
+
+
+def test_results_keeps_finished_runs_and_counts_them_done(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    out, kept = tmp_path / "runs", tmp_path / "results"
+    flags = ["sweep", "--out", str(out), "--results", str(kept), "--envs", "Pendulum-v1",
+             "InvertedPendulum-v5", "--algos", "sac", "--seeds", "0", "--steps", "40",
+             "--overrides", OVERRIDES.replace('"learning_starts": 40', '"learning_starts": 20'),
+             ]  # fmt: skip
+    assert main(flags) == 0
+    runs = [Path("Pendulum-v1/sac/seed0"), Path("InvertedPendulum-v5/sac/seed0")]
+    for run in runs:
+        assert sorted(p.name for p in (kept / run).iterdir()) == ["config.json", "metrics.csv"]
+        assert (kept / run / "metrics.csv").read_bytes() == (out / run / "metrics.csv").read_bytes()
+    # The figures come from the results tree: one per task, and the grid over both tasks.
+    assert (kept / "figure.png").stat().st_size > 1000
+    assert (kept / "Pendulum-v1" / "curves.png").is_file()
+    # A later sitting without the run directories: the kept runs are done, nothing trains.
+    import shutil
+
+    shutil.rmtree(out)
+    assert main([*flags, "--dry-run"]) == 0
+    overrides = json.loads(OVERRIDES.replace('"learning_starts": 40', '"learning_starts": 20'))
+    configs = expand(SweepArgs(out=out, envs=["Pendulum-v1", "InvertedPendulum-v5"],
+                               algos=["sac"], seeds=[0], steps=40,
+                               overrides=overrides))  # fmt: skip
+    assert [run_state(c, kept / r) for c, r in zip(configs, runs, strict=True)] == ["done"] * 2
+    assert [run_state(c) for c in configs] == ["new", "new"]

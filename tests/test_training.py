@@ -14,6 +14,9 @@ from idsrl import ALGOS, Agent, Config, train, trainer
 from idsrl.acting_stats import CHOICE_FIELDS
 from idsrl.agent import resume_config
 from idsrl.checkpoint import list_checkpoints, read_checkpoint, save_checkpoint
+from idsrl.config import resolve
+from idsrl.errors import ConfigError
+from idsrl.evaluation import HostStats, eval_start_seed, metrics_row
 from idsrl.records import METRIC_FIELDS
 
 # Wall-clock columns differ between any two runs; everything else must repeat exactly.
@@ -75,9 +78,12 @@ def test_training_reaches_updates_and_logs_finite_metrics(trained) -> None:
     assert len(written) == 2 and list(written[0]) == METRIC_FIELDS
     for row in written:
         for key, value in row.items():
-            if key == "train_return_mean" and float(row["train_episodes"]) == 0:
-                assert value == "nan"  # no training episode has ended yet
-                continue
+            if key.startswith("train_") and key != "train_episodes":
+                if float(row["train_episodes"]) == 0:
+                    assert value == "nan"  # no training episode has ended yet
+                    continue
+                if key == "train_dense_return_mean":  # a dense task: the same returns
+                    assert value == row["train_return_mean"]
             if key in NOT_APPLYING[algo]:
                 assert value == "nan", (key, value)
                 continue
@@ -157,15 +163,17 @@ def test_a_run_from_before_the_diagnostics_resumes(
     monkeypatch.setattr(trainer, "DRAIN_EVERY", 100)  # host sums in the checkpoint (at 200)
     out = tmp_path / "old"
     first = train(tiny("ids", out, steps=250))
-    new = set(METRIC_FIELDS) - set(METRIC_FIELDS[:20])
+    old_fields = [f for f in METRIC_FIELDS if f != "train_dense_return_mean"][:20]
+    new = set(METRIC_FIELDS) - set(old_fields)
     path = list_checkpoints(out)[0]
     state = read_checkpoint(path)
     del state["learner"]["acting_stats"], state["learner"]["running_scale"]
+    del state["train_dense_returns"], state["episode"].dense_ret  # as pickled by the old code
     state["metrics"] = [{k: v for k, v in r.items() if k not in new} for r in state["metrics"]]
     state["host_stats"] = {k: v for k, v in state["host_stats"].items() if k not in new}
     save_checkpoint(out, int(state["step"]), state)
     with open(out / "metrics.csv", "w", newline="") as handle:
-        old = csv.DictWriter(handle, fieldnames=METRIC_FIELDS[:20], extrasaction="ignore")
+        old = csv.DictWriter(handle, fieldnames=old_fields, extrasaction="ignore")
         old.writeheader()
         old.writerows(first.metrics)
     resumed = train(resume_config(out, steps=STEPS), resume=True)
@@ -180,3 +188,49 @@ def test_a_run_from_before_the_diagnostics_resumes(
     last = resumed.metrics[-1]
     assert last["policy_steps"] == STEPS - 250 and math.isfinite(last["pick_lcb_share"])
     assert math.isnan(last["alpha_min"]) and math.isfinite(last["alpha"])
+    # The episode under way at the checkpoint lost its dense rewards before it: NaN, not a
+    # partial sum (Pendulum's first episode ends at step 200, before the checkpoint at 250).
+    assert math.isnan(last["train_dense_return_mean"])
+
+
+def test_each_seed_evaluates_on_its_own_fixed_start_states() -> None:
+    # eval_start_seed(seed) + i: seed 0 as before (10_000), seed 1 1,000 further on.
+    assert [eval_start_seed(s) for s in (0, 1, 2)] == [10_000, 11_000, 12_000]
+    ten = [set(range(eval_start_seed(s), eval_start_seed(s) + 10)) for s in (0, 1, 2)]
+    assert not (ten[0] & ten[1]) and not (ten[1] & ten[2])
+    with pytest.raises(ConfigError, match="eval_episodes must be <= 1000"):
+        resolve(tiny("sac", None, eval_episodes=1001))
+
+
+def test_the_trainer_evaluates_where_agent_evaluate_does(trained) -> None:
+    # The last row was evaluated on the run's start states, the default of Agent.evaluate;
+    # another start seed gives another return (Pendulum's start states differ).
+    _, _, result = trained
+    last = result.metrics[-1]
+    default = result.agent.evaluate(episodes=1)
+    assert default["eval_return_mean"] == last["eval_return_mean"]
+    assert result.agent.evaluate(episodes=1, seed=10_003)["eval_return_mean"] != pytest.approx(
+        last["eval_return_mean"]
+    )
+
+
+def test_training_returns_are_the_last_100_episodes_and_dense_on_sparse_tasks() -> None:
+    returns = [float(i) for i in range(150)]
+    dense = [2.0 * i for i in range(150)]
+    row = metrics_row(10, {}, returns, dense, 1.0, 1.0, HostStats())
+    assert row["train_return_mean"] == np.mean(returns[50:]) == 99.5
+    assert row["train_dense_return_mean"] == 199.0 and row["train_episodes"] == 150
+    few = metrics_row(10, {}, returns[:3], dense[:3], 1.0, 1.0, HostStats())
+    assert few["train_return_mean"] == 1.0 and few["train_dense_return_mean"] == 2.0
+    none = metrics_row(10, {}, [], [], 1.0, 1.0, HostStats())
+    assert math.isnan(none["train_return_mean"]) and math.isnan(none["train_dense_return_mean"])
+
+
+def test_a_sparse_run_logs_its_dense_training_return() -> None:
+    # Pendulum's rewards are <= 0: with tau = -1 most steps are zeroed, so the sparse and the
+    # dense training returns of its 200-step episodes differ; the dense one is Pendulum's own.
+    run = train(tiny("sac", None, steps=450, eval_every=450, sparse_threshold=-1.0))
+    row = run.metrics[-1]
+    assert row["train_episodes"] == 2
+    assert row["train_dense_return_mean"] < row["train_return_mean"] <= 0
+    assert row["eval_dense_return_mean"] <= row["eval_return_mean"]

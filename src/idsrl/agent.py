@@ -17,7 +17,7 @@ from idsrl.checkpoint import load_latest, read_checkpoint
 from idsrl.config import Config, from_json_dict, resolve
 from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import ConfigError
-from idsrl.evaluation import evaluate_policy
+from idsrl.evaluation import eval_start_seed, evaluate_policy
 from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
 from idsrl.resources import resolve_device
@@ -70,11 +70,14 @@ class Agent:
         rule = acting.explore_action if explore else acting.greedy_action
         return self._scaler.to_env(rule(self.learner, tensor).cpu().numpy())
 
-    def evaluate(self, episodes: int = 10, seed: int = 10_000) -> dict[str, float]:
-        """Greedy returns on a fresh env of the agent's task (sparse and dense)."""
+    def evaluate(self, episodes: int = 10, seed: int | None = None) -> dict[str, float]:
+        """Greedy returns on a fresh env of the agent's task (sparse and dense); episode i
+        resets with ``seed + i``, by default the run's own evaluation start states
+        (:func:`idsrl.evaluation.eval_start_seed` of its seed)."""
         env = build_env(self.config)
+        first = eval_start_seed(self.config.seed) if seed is None else seed
         try:
-            return evaluate_policy(self.act, env, episodes, seed)
+            return evaluate_policy(self.act, env, episodes, first)
         finally:
             env.close()
 

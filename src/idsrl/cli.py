@@ -1,4 +1,5 @@
-"""``idsrl`` command line: train, evaluate, calibrate, bench. Flags come from the dataclasses."""
+"""``idsrl`` command line: train, evaluate, calibrate, plot, table, sweep, bench. Flags come
+from the dataclasses."""
 
 from __future__ import annotations
 
@@ -43,10 +44,16 @@ class EvaluateCommand:
     """Run directory (or a checkpoint file)."""
     episodes: int = 10
     """Evaluation episodes."""
-    seed: int = 10_000
-    """Seed of the first episode (episode i uses seed + i)."""
+    seed: int | None = None
+    """Reset seed of the first episode (episode i uses seed + i); default: the run's own
+    evaluation start states, 10000 + 1000 * its seed."""
     device: str = "auto"
     """'auto', 'cpu' or 'cuda'."""
+    video: Path | None = None
+    """Also render the greedy episodes offscreen into this .gif or .mp4 (MuJoCo through EGL,
+    else OSMesa; needs pip install 'idsrl[video]')."""
+    video_size: tuple[int, int] = (480, 480)
+    """Width and height of the video's frames, in pixels."""
 
 
 def _train(cmd: TrainCommand) -> int:
@@ -90,7 +97,23 @@ def _print_result(metrics: list[dict[str, float]], episodes: int, prefix: str = 
 def _evaluate(cmd: EvaluateCommand) -> int:
     from idsrl.agent import Agent
 
+    if cmd.video is not None:
+        from idsrl.video import check_video_path
+
+        check_video_path(cmd.video)  # a bad file name fails before the agent is loaded
     agent = Agent.load(cmd.run_dir, device=cmd.device)
+    if cmd.video is not None:
+        from idsrl.video import record_video
+
+        width, height = cmd.video_size
+        res = record_video(agent, cmd.video, cmd.episodes, cmd.seed, width=width,
+                           height=height)  # fmt: skip
+        print(
+            f"{agent.config.algo} on {agent.config.env}: return {res['return_mean']:.1f} ± "
+            f"{res['return_std']:.1f} over {cmd.episodes} episodes; wrote {cmd.video} "
+            f"({int(res['frames'])} frames at {res['fps']:g} fps)"
+        )
+        return 0
     res = agent.evaluate(cmd.episodes, cmd.seed)
     print(
         f"{agent.config.algo} on {agent.config.env}: return {res['eval_return_mean']:.1f} ± "
@@ -158,6 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
         from idsrl.plot import PlotArgs, plot_curves
         from idsrl.sweep import SweepArgs, run_sweep
+        from idsrl.table import TableArgs, run_table
 
         # Each subcommand: its typed arguments, and the function that runs them.
         commands: dict[str, tuple[type, Callable[[Any], object]]] = {
@@ -165,6 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "evaluate": (EvaluateCommand, _evaluate),
             "calibrate": (CalibrateArgs, run_calibrate),
             "plot": (PlotArgs, plot_curves),
+            "table": (TableArgs, run_table),
             "sweep": (SweepArgs, run_sweep),
             "bench": (BenchArgs, run_bench),
         }

@@ -229,8 +229,9 @@ def resolve(config: Config) -> Config:
     return resolved
 
 
-#: Seeds are offset (``seed + 10_000 + episode`` for evaluation) and fed to torch, NumPy and
-#: Gymnasium, whose common range is the non-negative 63-bit integers.
+#: Seeds are offset (``10_000 + 1_000 * seed + episode`` for evaluation) and fed to torch,
+#: NumPy and Gymnasium; torch's range is the 64-bit integers (NumPy and Gymnasium take any
+#: non-negative integer).
 MAX_SEED = 2**62
 
 
@@ -304,6 +305,12 @@ def validate(c: Config) -> None:
          f"{c.hidden_sizes}")  # fmt: skip
     need(c.eval_every >= 1, f"eval_every must be >= 1, got {c.eval_every}")
     need(c.eval_episodes >= 1, f"eval_episodes must be >= 1, got {c.eval_episodes}")
+    # Seeds' evaluation start states are 1,000 reset seeds apart (evaluation.eval_start_seed).
+    need(
+        c.eval_episodes <= 1000,
+        f"eval_episodes must be <= 1000 (each run seed has 1,000 "
+        f"evaluation start states), got {c.eval_episodes}",
+    )
     need(c.threads >= 0, f"threads must be >= 0, got {c.threads}")
     need(c.checkpoint_every >= 0, f"checkpoint_every must be >= 0, got {c.checkpoint_every}")
     assert c.backup_temperature is not None

@@ -27,6 +27,36 @@ MEAN_STATS = ("target_var", "critic_loss", "actor_loss", "alpha_loss", "alpha", 
               "q_std", "alpha_min", "alpha_max")  # fmt: skip
 _COUNTS = ("critic_updates", "actor_updates", *COUNTS)
 
+#: Reset seed of the first evaluation episode of seed 0's run, and the distance between the
+#: first evaluation episodes of consecutive run seeds (see :func:`eval_start_seed`).
+EVAL_SEED, EVAL_STRIDE = 10_000, 1_000
+
+#: The training returns of a row are the mean over this many last episodes, as
+#: Stable-Baselines3's ``rollout/ep_rew_mean`` (its episode-info buffer keeps 100).
+TRAIN_RETURN_WINDOW = 100
+
+
+def eval_start_seed(seed: int) -> int:
+    """The reset seed of the first evaluation episode of run seed ``seed``; episode ``i`` of
+    every evaluation of that run resets with ``eval_start_seed(seed) + i``.
+
+    ``10_000 + 1_000 * seed``: the start states are the same at every evaluation of a run (its
+    curve measures the policy, not the draw of start states), and runs of different seeds
+    evaluate on disjoint start states as long as ``eval_episodes <= 1_000`` (the config
+    refuses more). Training episodes reset with seed ``seed`` once, then continue the env's
+    own stream, so they never replay an evaluation's start state seed. Runs written before
+    this scheme used ``10_000 + seed``, which shares 9 of 10 start states between seeds 0
+    and 1; seed 0's start states are the same in both schemes.
+    """
+    return EVAL_SEED + EVAL_STRIDE * seed
+
+
+def dense_reward(info: dict[str, Any]) -> float | None:
+    """The reward before sparsification of one env step (``info["dense_reward"]``, set by the
+    sparse wrapper), or None on a dense task."""
+    value = info.get("dense_reward")
+    return None if value is None else float(value)
+
 
 def evaluate_policy(
     policy: Any, env: gym.Env[Any, Any], episodes: int, seed: int
@@ -122,15 +152,20 @@ def metrics_row(
     step: int,
     evaluation: dict[str, float],
     train_returns: Sequence[float],
+    train_dense_returns: Sequence[float],
     wall_time: float,
     steps_per_s: float,
     stats: HostStats,
 ) -> dict[str, float]:
-    """One row: the evaluation at ``step``, the mean of the last 10 training returns, the
-    training wall time and rate, and the learner's statistics."""
+    """One row: the evaluation at ``step``; the mean return (as the env gives it, and dense)
+    of the last :data:`TRAIN_RETURN_WINDOW` finished training episodes (NaN before the first;
+    fewer while there are fewer); the training wall time and rate; the learner's
+    statistics."""
     row: dict[str, float] = {"step": float(step), **evaluation}
-    recent = train_returns[-10:]
-    row["train_return_mean"] = float(np.mean(recent)) if recent else float("nan")
+    for name, returns in (("train_return_mean", train_returns),
+                          ("train_dense_return_mean", train_dense_returns)):  # fmt: skip
+        recent = returns[-TRAIN_RETURN_WINDOW:]
+        row[name] = float(np.mean(recent)) if len(recent) else math.nan
     row["train_episodes"] = float(len(train_returns))
     row["wall_time"] = wall_time
     row["env_steps_per_s"] = steps_per_s

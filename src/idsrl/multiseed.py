@@ -27,7 +27,7 @@ from idsrl.checkpoint import checkpoint_path, list_checkpoints, load_latest, rea
 from idsrl.config import Config, from_json_dict, resolve
 from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import CheckpointError, ConfigError, NonFiniteError
-from idsrl.evaluation import HostStats, metrics_row
+from idsrl.evaluation import HostStats, dense_reward, eval_start_seed, metrics_row
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
@@ -40,7 +40,7 @@ from idsrl.resources import (
     warn_if_cpu_shared,
 )
 from idsrl.runstate import RunState
-from idsrl.trainer import DRAIN_EVERY, EVAL_SEED, _seed_everything
+from idsrl.trainer import DRAIN_EVERY, _seed_everything
 
 
 def seed_configs(config: Config) -> list[Config]:
@@ -232,11 +232,12 @@ class SeedsTrainer:
             env = self.envs[i]
             self._guarded(i, self.guards[i].check_action, action)
             env_action = self.scaler.to_env(action)
-            next_obs, reward, terminated, truncated, _ = env.step(env_action)
+            next_obs, reward, terminated, truncated, info = env.step(env_action)
             self._guarded(i, self.guards[i].check_transition, action, reward, next_obs)
             self.replay.buffers[i].add(run.obs, action, float(reward), next_obs, terminated,
                                        truncated)  # fmt: skip
-            run.advance(env_action, float(reward), next_obs, bool(terminated or truncated))
+            run.advance(env_action, float(reward), next_obs, bool(terminated or truncated),
+                        dense_reward(info))  # fmt: skip
 
     def update(self) -> int:
         """One env step's learning for every seed; returns the critic updates (all seeds)."""
@@ -274,7 +275,7 @@ class SeedsTrainer:
             self.learner.drain_stats()
             for guard in self.guards:
                 guard.drained()
-        first = [s + EVAL_SEED for s in self.seeds]
+        first = [eval_start_seed(s) for s in self.seeds]
         evaluations = evaluate_seeds(self.learner, self.eval_envs, self.scaler,
                                      c.eval_episodes, first)  # fmt: skip
         rows = []
@@ -282,8 +283,9 @@ class SeedsTrainer:
             self._guarded(i, self.guards[i].check_evaluation, evaluation)
             steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
             rate = steps / self._row_time if self._row_time else 0.0  # this seed's steps
-            rows.append(metrics_row(run.step, evaluation, run.train_returns, run.elapsed,
-                                    rate, stats[i]))  # fmt: skip
+            rows.append(metrics_row(run.step, evaluation, run.train_returns,
+                                    run.train_dense_returns, run.elapsed, rate,
+                                    stats[i]))  # fmt: skip
             if consume:
                 run.stats = HostStats()
         if consume:

@@ -1,4 +1,10 @@
-"""Learning curves like the paper's Figure 1: mean and std across seeds, one line per group."""
+"""Learning curves like the paper's Figure 1: mean and std across seeds, one line per group.
+
+Runs of one task share one panel. Runs of several tasks get the Figure 1 layout
+(``--layout auto`` or ``grid``): one column per environment, in the order the runs name them,
+the dense task's panel above the sparse one's, one colour per group in every panel and one
+legend for the figure.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,7 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
@@ -29,7 +36,10 @@ class PlotArgs:
     group_by: tuple[str, ...] = ("algo",)
     """config.json fields whose values name a group (one line each), e.g. 'algo
     matmul_dtype' to compare precisions; a non-string value shows as 'field=value'
-    (ids_eta=10), and a sparse run's label gets ' (sparse)'."""
+    (ids_eta=10), and a sparse run's label gets ' (sparse)' in a single panel."""
+    layout: Literal["auto", "single", "grid"] = "auto"
+    """'grid': the Figure 1 layout, one column per env with the dense panel above the sparse
+    one; 'single': every curve in one panel; 'auto': grid when the runs span several tasks."""
 
 
 @dataclass
@@ -41,13 +51,18 @@ class Curve:
     mean: np.ndarray
     std: np.ndarray
     runs: int
+    task: str = ""
+    """The panel's task (env id, with -sparse<s>) in the grid layout; empty in one panel."""
 
 
 def read_run(
-    run_dir: Path, metric: str, group_by: tuple[str, ...] = ("algo",)
+    run_dir: Path,
+    metric: str,
+    group_by: tuple[str, ...] = ("algo",),
+    mark_sparse: bool = True,
 ) -> tuple[str, str, np.ndarray, np.ndarray]:
     """``(group label, env id, steps, values)`` of one run directory; the label joins the
-    run's ``group_by`` config fields."""
+    run's ``group_by`` config fields, with ' (sparse)' for a sparse run if ``mark_sparse``."""
     metrics = Path(run_dir) / "metrics.csv"
     if not metrics.is_file():
         raise ConfigError(f"{run_dir} has no metrics.csv")
@@ -65,7 +80,7 @@ def read_run(
             raise ConfigError(f"config.json of {run_dir} has no field {unknown[0]!r}")
         sparse = config.get("sparsity") or config.get("sparse_threshold") is not None
         label = " ".join(_label_part(k, config[k]) for k in group_by)
-        label += " (sparse)" if sparse else ""
+        label += " (sparse)" if sparse and mark_sparse else ""
     steps = np.array([float(r["step"]) for r in rows])
     values = np.array([float(r[metric]) for r in rows])
     return label, env, steps, values
@@ -79,6 +94,26 @@ def _label_part(key: str, value: object) -> str:
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     return f"{key}={value}"
+
+
+def run_task(run_dir: Path) -> tuple[str, str]:
+    """``(env id, sparsity)`` of a run from its config.json: sparsity '' for a dense run,
+    the fraction as written ('0.9') for a shipped sparse task, 'tau=<threshold>' for an
+    explicit threshold; ``('?', '')`` without a config.json."""
+    config_file = Path(run_dir) / "config.json"
+    if not config_file.is_file():
+        return "?", ""
+    config = json.loads(config_file.read_text())["config"]
+    if config.get("sparsity"):
+        return config["env"], f"{config['sparsity']:g}"
+    if config.get("sparse_threshold") is not None:
+        return config["env"], f"tau={config['sparse_threshold']:g}"
+    return config["env"], ""
+
+
+def task_title(env: str, sparsity: str) -> str:
+    """A panel's title: 'Hopper-v5', 'Hopper-v5, sparse 0.9'."""
+    return env if not sparsity else f"{env}, sparse {sparsity}"
 
 
 def aggregate(runs: list[tuple[str, np.ndarray, np.ndarray]]) -> list[Curve]:
@@ -100,7 +135,8 @@ def aggregate(runs: list[tuple[str, np.ndarray, np.ndarray]]) -> list[Curve]:
 
 
 def plot_curves(args: PlotArgs) -> list[Curve]:
-    """Write the figure; returns the plotted curves."""
+    """Write the figure; returns the plotted curves (in the grid layout each with its
+    ``task``)."""
     if not args.runs:
         raise ConfigError("give at least one run directory")
     try:
@@ -110,25 +146,81 @@ def plot_curves(args: PlotArgs) -> list[Curve]:
         import matplotlib.pyplot as plt
     except ImportError as exc:
         raise ConfigError("plotting needs matplotlib: pip install 'idsrl[plot]'") from exc
-    loaded = [read_run(r, args.metric, tuple(args.group_by)) for r in args.runs]
-    curves = aggregate([(label, steps, values) for label, _, steps, values in loaded])
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for c in curves:
-        ax.plot(c.steps, c.mean, label=f"{c.label} ({c.runs} run{'s' * (c.runs > 1)})")
-        if c.runs > 1:
-            ax.fill_between(c.steps, c.mean - c.std, c.mean + c.std, alpha=0.25)
-    envs = sorted({env for _, env, _, _ in loaded})
-    ax.set_title(args.title or ", ".join(envs))
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel(args.metric)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
+    tasks = [run_task(r) for r in args.runs]
+    grid = args.layout == "grid" or (args.layout == "auto" and len(set(tasks)) > 1)
+    loaded = [read_run(r, args.metric, tuple(args.group_by), mark_sparse=not grid)
+              for r in args.runs]  # fmt: skip
+    if grid:
+        curves, fig = _plot_grid(plt, args, tasks, loaded)
+    else:
+        curves = aggregate([(label, steps, values) for label, _, steps, values in loaded])
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for c in curves:
+            _draw(ax, c, None)
+        envs = sorted({env for _, env, _, _ in loaded})
+        ax.set_title(args.title or ", ".join(envs))
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(args.metric)
+        ax.legend()
+        fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=120)
     plt.close(fig)
     for c in curves:
         last = c.mean[-1] if len(c.mean) else math.nan
-        print(f"{c.label}: {c.runs} run(s), final {args.metric} {last:.1f}")
+        where = f"{c.task}: " if c.task else ""
+        print(f"{where}{c.label}: {c.runs} run(s), final {args.metric} {last:.1f}")
     print(f"wrote {args.out}")
     return curves
+
+
+def _draw(ax: Any, curve: Curve, color: Any) -> None:
+    """One group's mean line and, over several runs, its ±1 std band."""
+    runs = f"{curve.runs} run{'s' * (curve.runs > 1)}"
+    (line,) = ax.plot(curve.steps, curve.mean, label=f"{curve.label} ({runs})", color=color)
+    if curve.runs > 1:
+        ax.fill_between(curve.steps, curve.mean - curve.std, curve.mean + curve.std,
+                        alpha=0.25, color=line.get_color())  # fmt: skip
+    ax.grid(alpha=0.3)
+
+
+def _plot_grid(
+    plt: Any,
+    args: PlotArgs,
+    tasks: list[tuple[str, str]],
+    loaded: list[tuple[str, str, np.ndarray, np.ndarray]],
+) -> tuple[list[Curve], Any]:
+    """The Figure 1 layout: columns by env (first-named first), the dense row above the
+    sparse rows; a group keeps its colour in every panel; one legend below the panels."""
+    envs = list(dict.fromkeys(env for env, _ in tasks))
+    levels = sorted({level for _, level in tasks}, key=lambda lv: (lv != "", lv))
+    labels = list(dict.fromkeys(label for label, _, _, _ in loaded))
+    palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colors = {label: palette[i % len(palette)] for i, label in enumerate(labels)}
+    fig, axes = plt.subplots(len(levels), len(envs), figsize=(4.2 * len(envs),
+                             3.3 * len(levels) + 0.6), squeeze=False)  # fmt: skip
+    curves: list[Curve] = []
+    for row, level in enumerate(levels):
+        for col, env in enumerate(envs):
+            ax = axes[row][col]
+            runs = [(label, steps, values)
+                    for (label, _, steps, values), task in zip(loaded, tasks, strict=True)
+                    if task == (env, level)]  # fmt: skip
+            if not runs:
+                ax.set_axis_off()
+                continue
+            for c in aggregate(runs):
+                c.task = env if not level else f"{env}-sparse{level}"
+                _draw(ax, c, colors[c.label])
+                curves.append(c)
+            ax.set_title(task_title(env, level), fontsize=10)
+            if row == len(levels) - 1:
+                ax.set_xlabel("environment steps")
+            if col == 0:
+                ax.set_ylabel(args.metric)
+    handles = [plt.Line2D([], [], color=colors[label], label=label) for label in labels]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(labels), 6), frameon=False)
+    if args.title:
+        fig.suptitle(args.title)
+    fig.tight_layout(rect=(0, 0.6 / (3.3 * len(levels) + 0.6) + 0.02, 1, 1))
+    return curves, fig

@@ -3,11 +3,11 @@
 A checkpoint (see :mod:`idsrl.checkpoint` for the file format) is the dict of
 :meth:`RunState.state_dict`: the config, the step, the learner and the replay buffer (their
 own ``state_dict``), the warm-up actions' rng, the training episode in progress, the last
-observation, the training returns, the metrics rows, the training wall time and the host
-sums of the learner's statistics since the last row. A MuJoCo env cannot be pickled, so the
-episode is kept as its reset (seed and the env's rng state) and its actions, and a resume
-replays them (:meth:`RunState.restore`), checking that the env lands on the saved
-observation.
+observation, the training returns (as the env gives them, and dense), the metrics rows, the
+training wall time and the host sums of the learner's statistics since the last row. A MuJoCo
+env cannot be pickled, so the episode is kept as its reset (seed and the env's rng state) and
+its actions, and a resume replays them (:meth:`RunState.restore`), checking that the env lands
+on the saved observation.
 """
 
 from __future__ import annotations
@@ -38,6 +38,9 @@ class EpisodeState:
     rng_state: dict[str, Any]
     actions: list[np.ndarray] = field(default_factory=list)
     ret: float = 0.0
+    #: The dense return so far (the env's own reward before sparsification). NaN by default:
+    #: an episode pickled before this field existed has lost its earlier dense rewards.
+    dense_ret: float = math.nan
 
 
 class RunState:
@@ -55,6 +58,7 @@ class RunState:
         self.rng = np.random.default_rng(config.seed + 3)  # warm-up actions
         self.step = 0
         self.train_returns: list[float] = []
+        self.train_dense_returns: list[float] = []  # the same episodes' dense returns
         self.metrics: list[dict[str, float]] = []
         self.elapsed = 0.0  # training wall time, summed over resumes
         self.stats = HostStats()
@@ -66,21 +70,32 @@ class RunState:
 
     def _start_episode(self, reset_seed: int | None) -> EpisodeState:
         state = EpisodeState(
-            reset_seed, copy.deepcopy(dict(self.env.unwrapped.np_random.bit_generator.state))
+            reset_seed,
+            copy.deepcopy(dict(self.env.unwrapped.np_random.bit_generator.state)),
+            dense_ret=0.0,
         )
         self.obs, _ = self.env.reset(seed=reset_seed)
         return state
 
     def advance(
-        self, env_action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool
+        self,
+        env_action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        done: bool,
+        dense_reward: float | None = None,
     ) -> None:
-        """Count one env step of the training episode; a new one starts when it ``done``."""
+        """Count one env step of the training episode; a new one starts when it ``done``.
+        ``dense_reward``: the env's reward before sparsification (``info["dense_reward"]``;
+        None on a dense task, where it is ``reward``)."""
         self.episode.actions.append(env_action)
         self.episode.ret += reward
+        self.episode.dense_ret += reward if dense_reward is None else dense_reward
         self.obs = next_obs
         self.step += 1
         if done:
             self.train_returns.append(self.episode.ret)
+            self.train_dense_returns.append(self.episode.dense_ret)
             self.episode = self._start_episode(reset_seed=None)
 
     def _replay_episode(self, episode: EpisodeState, expected_obs: np.ndarray) -> None:
@@ -108,6 +123,7 @@ class RunState:
             "episode": self.episode,
             "obs": self.obs,
             "train_returns": self.train_returns,
+            "train_dense_returns": self.train_dense_returns,
             "metrics": self.metrics,
             "elapsed": self.elapsed,
             "host_stats": self.stats.sums,
@@ -140,6 +156,9 @@ class RunState:
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
         self.train_returns = list(state["train_returns"])
+        # A checkpoint from before dense training returns were kept: NaN for its episodes.
+        missing = [math.nan] * len(self.train_returns)
+        self.train_dense_returns = list(state.get("train_dense_returns", missing))
         # An end-of-run row off the eval grid is superseded by the continued run's rows.
         every = self.config.eval_every
         # Rows of a run written before some columns existed get NaN in them: metrics.csv is

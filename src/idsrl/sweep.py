@@ -10,6 +10,14 @@ figure ``OUT/<task>-variants.png`` has one line per (algorithm, variant).
 ``--preset sensitivity-eta`` is the first stage of the IDS sensitivity study (eta over decades
 on sparse Hopper, docs/results/sensitivity/README.md).
 
+``--preset study`` is the learning study of docs/results/study/README.md, in stages run in
+order: (1) ids and sac on Hopper-v5 dense and sparse (0.9), with Stable-Baselines3's SAC on
+dense Hopper as the external reference of the sac preset (``sb3-sac``, :mod:`idsrl.sb3_reference`);
+(2) sunrise and ids-fixed on the same tasks; (3) ids and sac on sparse Walker2d-v5; three
+seeds, 100K steps. ``--results DIR`` copies every finished run's config.json and metrics.csv
+to ``DIR`` (the results tree kept in git) and counts a run finished there as done, so a
+study runs in parts over several sittings.
+
 Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
 cut off part-way leaves every cell with fewer seeds rather than some cells with none.
 """
@@ -37,6 +45,14 @@ _STUDY_50K = {
     "tensorboard": False,
 }
 
+#: Evaluation schedule of the learning study's 100K-step runs.
+_STUDY_100K = dict(_STUDY_50K, eval_every=5000)
+
+#: Grid algorithms that are not idsrl presets: the external reference runs, each with the
+#: idsrl preset whose settings it matches. Such a run lives in OUT/<task>/<name>/seed<k> and
+#: its config.json says ``"algo": "<name>"``.
+EXTERNAL_ALGOS = {"sb3-sac": "sac"}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "figure1": dict(
         algos=["ids", "ids-fixed", "sac", "sunrise"],
@@ -54,6 +70,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         overrides=dict(_STUDY_50K, matmul_dtype="bfloat16"),
         variants={f"eta{eta:g}": {"ids_eta": eta} for eta in (0.0, 1.0, 10.0, 100.0)},
     ),
+    "study": dict(
+        seeds=[0, 1, 2],
+        steps=100_000,
+        overrides=_STUDY_100K,
+        stages=[
+            dict(algos=["ids", "sac"], envs=["Hopper-v5"], sparsities=[0.0, 0.9]),
+            dict(algos=["sb3-sac"], envs=["Hopper-v5"], sparsities=[0.0]),
+            dict(algos=["sunrise", "ids-fixed"], envs=["Hopper-v5"], sparsities=[0.0, 0.9]),
+            dict(algos=["ids", "sac"], envs=["Walker2d-v5"], sparsities=[0.9]),
+        ],
+    ),
 }
 
 
@@ -63,11 +90,13 @@ class SweepArgs:
 
     out: Path = Path("runs/sweep")
     """Root directory; each run goes to OUT/<env>[-sparse<s>]/<algo>/seed<k>."""
-    preset: Literal["figure1", "sensitivity-eta"] | None = None
+    preset: Literal["figure1", "sensitivity-eta", "study"] | None = None
     """A named grid (its values replace algos, envs, sparsities, seeds and steps; its
-    overrides and variants apply under --overrides and --variants)."""
+    overrides and variants apply under --overrides and --variants; 'study' is a list of
+    grids, run stage by stage)."""
     algos: list[str] = field(default_factory=lambda: ["ids", "sac"])
-    """Algorithms of the grid."""
+    """Algorithms of the grid: idsrl's presets, or 'sb3-sac' (Stable-Baselines3's SAC with
+    the sac preset's settings, evaluated like idsrl runs; needs the bench extra)."""
     envs: list[str] = field(default_factory=lambda: ["Hopper-v5"])
     """Environment ids of the grid."""
     sparsities: list[float] = field(default_factory=lambda: [0.0])
@@ -98,6 +127,10 @@ class SweepArgs:
     seeds_per_process: int = 1
     """Train up to this many seeds of one grid cell (algo, env, sparsity, variant) in one
     process, one batched learner (idsrl train --seeds); each still in its seed<k>/."""
+    results: Path | None = None
+    """Keep the results here too: each run's config.json and metrics.csv are copied to
+    RESULTS/<its path under OUT> as soon as it finishes, and a run whose copy there is
+    finished counts as done (the results tree in git says what is done)."""
     dry_run: bool = False
     """List the runs and their state without training."""
 
@@ -107,7 +140,8 @@ def expand(args: SweepArgs) -> list[Config]:
     seed (see the module docstring)."""
     values = dataclasses.asdict(args)
     preset: dict[str, Any] = PRESETS[args.preset] if args.preset is not None else {}
-    values.update({k: v for k, v in preset.items() if k not in ("overrides", "variants")})
+    not_grid = ("overrides", "variants", "stages")
+    values.update({k: v for k, v in preset.items() if k not in not_grid})
     base = to_json_dict(Config())
     overrides = {**preset.get("overrides", {}), **args.overrides}
     variants: dict[str, JsonDict] = {**preset.get("variants", {}), **args.variants}
@@ -123,30 +157,47 @@ def expand(args: SweepArgs) -> list[Config]:
             raise ConfigError(f"unknown config key(s) in {where}: {', '.join(unknown)}")
     base.update(overrides)
     configs = []
-    for seed in values["seeds"]:
-        for variant, settings in variants.items() or [("", {})]:
-            root = Path(args.out) / variant if variant else Path(args.out)
-            for env in values["envs"]:
-                for sparsity in values["sparsities"]:
-                    task = env if not sparsity else f"{env}-sparse{sparsity:g}"
-                    for algo in values["algos"]:
-                        run = dict(base, algo=algo, env=env, seed=seed, steps=values["steps"])
-                        run.update(settings)
-                        run["sparsity"] = sparsity or None
-                        run["out"] = str(root / task / algo / f"seed{seed}")
-                        run["progress"] = False
-                        configs.append(resolve(from_json_dict(run)))
+    for stage in preset.get("stages", [{}]):
+        grid = {**values, **stage}
+        for seed in grid["seeds"]:
+            for variant, changes in variants.items() or [("", {})]:
+                root = Path(args.out) / variant if variant else Path(args.out)
+                for env in grid["envs"]:
+                    for sparsity in grid["sparsities"]:
+                        task = env if not sparsity else f"{env}-sparse{sparsity:g}"
+                        for algo in grid["algos"]:
+                            run = dict(base, algo=EXTERNAL_ALGOS.get(algo, algo), env=env,
+                                       seed=seed, steps=grid["steps"])  # fmt: skip
+                            run.update(changes)
+                            run["sparsity"] = sparsity or None
+                            run["out"] = str(root / task / algo / f"seed{seed}")
+                            run["progress"] = False
+                            configs.append(resolve(from_json_dict(run)))
     return configs
 
 
-def run_state(config: Config) -> str:
+def external_algo(config: Config) -> str | None:
+    """The external reference a run of the grid is (``sb3-sac``), from its directory name
+    OUT/<task>/<algo>/seed<k>; None for an idsrl run."""
+    assert config.out is not None
+    name = Path(config.out).parent.name
+    return name if name in EXTERNAL_ALGOS else None
+
+
+def run_state(config: Config, kept: Path | None = None) -> str:
     """'done', 'partial' (has a checkpoint short of the goal) or 'new'. A run whose
     metrics.csv reaches ``steps`` is done even without checkpoints (a finished run kept as
     config.json and metrics.csv only, as the results tree in git keeps it), so it is never
-    trained over."""
+    trained over; so is a run whose copy ``kept`` (its directory in ``--results``) is
+    finished. An external reference run (``sb3-sac``) has no checkpoints: unfinished, it is
+    new (it starts over)."""
     from idsrl.checkpoint import list_checkpoints
 
     assert config.out is not None
+    if kept is not None and _logged_step(kept) >= config.steps:
+        return "done"
+    if external_algo(config) is not None:
+        return "done" if _logged_step(Path(config.out)) >= config.steps else "new"
     found = list_checkpoints(config.out)
     if not found:
         return "done" if _logged_step(Path(config.out)) >= config.steps else "new"
@@ -169,10 +220,13 @@ def _logged_step(run_dir: Path) -> int:
         return 0
 
 
-def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
+def run_one(
+    values: dict[str, Any], threads: int, keep: dict[str, str] | None = None
+) -> dict[str, Any]:
     """Train (or resume) one run, or with ``seeds`` the seeds of one cell in one process
     (``out`` is then the cell's directory); module-level so a process pool or Ray can call
-    it."""
+    it. ``keep`` maps a run directory to the directory its config.json and metrics.csv are
+    copied to once it is finished (``--results``)."""
     import torch
 
     from idsrl.agent import train
@@ -180,20 +234,45 @@ def run_one(values: dict[str, Any], threads: int) -> dict[str, Any]:
     if threads > 0:
         torch.set_num_threads(threads)
     config = from_json_dict(values)
+    keep = keep or {}
     if config.seeds is not None:
         from idsrl.multiseed import seed_configs, train_seeds
 
-        states = {run_state(c) for c in seed_configs(config)}
+        per_seed = seed_configs(config)
+        states = {run_state(c) for c in per_seed}
         assert len(states) == 1, states  # packed by _pack: all new or all partial
         results = train_seeds(config, resume=states == {"partial"}, overwrite=states == {"new"})
+        for c in per_seed:
+            keep_results(Path(str(c.out)), keep.get(str(c.out)))
         finals = [r.metrics[-1]["eval_return_mean"] if r.metrics else None for r in results]
         return {"out": values["out"], "state": f"trained {len(results)} seeds", "final": finals}
     state = run_state(config)
     if state == "done":
         return {"out": values["out"], "state": "skipped"}
-    result = train(config, resume=state == "partial", overwrite=state == "new")
-    last = result.metrics[-1] if result.metrics else {}
+    if external_algo(config) is not None:
+        from idsrl.sb3_reference import train_sb3_sac
+
+        metrics = train_sb3_sac(config, overwrite=True)
+    else:
+        metrics = train(config, resume=state == "partial", overwrite=state == "new").metrics
+    keep_results(Path(str(config.out)), keep.get(str(config.out)))
+    last = metrics[-1] if metrics else {}
     return {"out": values["out"], "state": "trained", "final": last.get("eval_return_mean")}
+
+
+#: What ``--results`` keeps of a finished run (never checkpoints or TensorBoard events).
+KEPT_FILES = ("config.json", "metrics.csv")
+
+
+def keep_results(run_dir: Path, target: str | None) -> None:
+    """Copy a finished run's config.json and metrics.csv into ``target`` (atomically, so a
+    copy is never half a file); no-op without a target."""
+    if target is None:
+        return
+    from idsrl.io import atomic_write_bytes
+
+    for name in KEPT_FILES:
+        atomic_write_bytes(Path(target) / name, (run_dir / name).read_bytes())
 
 
 def _pack(configs: list[Config], states: list[str], per_process: int) -> list[Config]:
@@ -208,6 +287,9 @@ def _pack(configs: list[Config], states: list[str], per_process: int) -> list[Co
     cells: dict[tuple[Path, str], list[Config]] = {}
     for c, state in todo:
         assert c.out is not None
+        if external_algo(c) is not None:  # an external reference trains alone
+            cells.setdefault((Path(c.out), state), []).append(c)
+            continue
         if state == "partial":  # resumed together only from the same step
             state = list_checkpoints(c.out)[0].name
         cells.setdefault((Path(c.out).parent, state), []).append(c)
@@ -224,20 +306,31 @@ def _pack(configs: list[Config], states: list[str], per_process: int) -> list[Co
 
 
 def _run_pool(
-    jobs: list[dict[str, Any]], workers: int, threads: int, report: Callable[[Any], None]
+    jobs: list[dict[str, Any]],
+    workers: int,
+    threads: int,
+    report: Callable[[Any], None],
+    keep: dict[str, str],
 ) -> None:
     # spawn, not fork: a forked child of a process that already ran torch can deadlock in
     # its thread pool.
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        pending: set[Future[dict[str, Any]]] = {pool.submit(run_one, j, threads) for j in jobs}
+        pending: set[Future[dict[str, Any]]] = {
+            pool.submit(run_one, j, threads, keep) for j in jobs
+        }
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 report(future.result())
 
 
-def _run_ray(jobs: list[dict[str, Any]], args: SweepArgs, report: Callable[[Any], None]) -> None:
+def _run_ray(
+    jobs: list[dict[str, Any]],
+    args: SweepArgs,
+    report: Callable[[Any], None],
+    keep: dict[str, str],
+) -> None:
     try:
         import ray
     except ImportError as exc:
@@ -251,7 +344,7 @@ def _run_ray(jobs: list[dict[str, Any]], args: SweepArgs, report: Callable[[Any]
         ray.init(address=args.ray_address, ignore_reinit_error=True)
     remote = ray.remote(num_cpus=args.ray_cpus_per_run, num_gpus=args.ray_gpus_per_run)(run_one)
     threads = max(1, int(args.ray_cpus_per_run))
-    pending = [remote.remote(j, threads) for j in jobs]
+    pending = [remote.remote(j, threads, keep) for j in jobs]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         for ref in done:
@@ -263,7 +356,8 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     if args.workers < 1:
         raise ConfigError(f"workers must be >= 1, got {args.workers}")
     configs = expand(args)
-    states = [run_state(c) for c in configs]
+    kept = {str(c.out): str(_kept_dir(args, c)) for c in configs} if args.results else {}
+    states = [run_state(c, Path(kept[str(c.out)]) if kept else None) for c in configs]
     for config, state in zip(configs, states, strict=True):
         print(f"{state:8s} {config.out}")
     if args.seeds_per_process < 1:
@@ -274,7 +368,7 @@ def run_sweep(args: SweepArgs) -> list[Config]:
           "backend)")  # fmt: skip
     if args.dry_run or not todo:
         if not args.dry_run:
-            plot_sweep(configs, _variants(args))
+            plot_sweep(configs, _variants(args), kept)
         return configs
     from tqdm.auto import tqdm
 
@@ -287,13 +381,19 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
     try:
         if args.backend == "ray":
-            _run_ray(todo, args, report)
+            _run_ray(todo, args, report, kept)
         else:
-            _run_pool(todo, args.workers, threads, report)
+            _run_pool(todo, args.workers, threads, report, kept)
     finally:
         bar.close()
-    plot_sweep(configs, _variants(args))
+    plot_sweep(configs, _variants(args), kept)
     return configs
+
+
+def _kept_dir(args: SweepArgs, config: Config) -> Path:
+    """Where ``--results`` keeps ``config``'s run: its path under OUT, under RESULTS."""
+    assert args.results is not None and config.out is not None
+    return Path(args.results) / Path(config.out).relative_to(args.out)
 
 
 def _variants(args: SweepArgs) -> dict[str, JsonDict]:
@@ -301,18 +401,38 @@ def _variants(args: SweepArgs) -> dict[str, JsonDict]:
     return {**preset.get("variants", {}), **args.variants}
 
 
-def plot_sweep(configs: Iterable[Config], variants: dict[str, JsonDict] | None = None) -> None:
-    """One learning-curve figure per task directory (all algorithms, mean ± std over seeds);
-    with variants also one figure per task across them, a line per (algorithm, variant)."""
+def plot_sweep(
+    configs: Iterable[Config],
+    variants: dict[str, JsonDict] | None = None,
+    kept: dict[str, str] | None = None,
+) -> None:
+    """One learning-curve figure per task directory (all algorithms, mean ± std over seeds)
+    and, over several tasks, ``figure.png`` in the Figure 1 layout; with variants also one
+    figure per task across them, a line per (algorithm, variant). With ``kept``
+    (``--results``) the figures are drawn from, and written into, the results tree. Without
+    matplotlib the sweep says so and draws nothing (its runs are complete without figures)."""
+    import importlib.util
+
     from idsrl.plot import PlotArgs, plot_curves
 
+    if importlib.util.find_spec("matplotlib") is None:
+        print("no figures: plotting needs matplotlib (pip install 'idsrl[plot]')")
+        return
+
     by_task: dict[Path, list[Path]] = {}
+    roots: set[Path] = set()
     for c in configs:
         assert c.out is not None
-        if (Path(c.out) / "metrics.csv").is_file():
-            by_task.setdefault(Path(c.out).parent.parent, []).append(Path(c.out))
+        run = Path(kept[str(c.out)]) if kept else Path(c.out)
+        if (run / "metrics.csv").is_file():
+            by_task.setdefault(run.parent.parent, []).append(run)
+            roots.add(run.parent.parent.parent)
     for task, runs in by_task.items():
         plot_curves(PlotArgs(runs=runs, out=task / "curves.png", title=task.name))
+    if len(by_task) > 1 and not variants:
+        for root in roots:
+            runs = [r for task, rs in by_task.items() if task.parent == root for r in rs]
+            plot_curves(PlotArgs(runs=runs, out=root / "figure.png", layout="grid"))
     if not variants:
         return
     keys = tuple(sorted({k for settings in variants.values() for k in settings}))

@@ -24,7 +24,14 @@ from idsrl import acting
 from idsrl.buffer import ReplayBuffer
 from idsrl.config import Config, resolve
 from idsrl.envs import ActionScaler, build_env, env_dims
-from idsrl.evaluation import HostStats, evaluate_policy, greedy_policy, metrics_row
+from idsrl.evaluation import (
+    HostStats,
+    dense_reward,
+    eval_start_seed,
+    evaluate_policy,
+    greedy_policy,
+    metrics_row,
+)
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.learner import EnsembleLearner
 from idsrl.records import Records
@@ -38,7 +45,6 @@ from idsrl.resources import (
 from idsrl.runstate import EpisodeState, RunState
 
 DRAIN_EVERY = 1000  # host sync of the learner's running sums, and the non-finite check
-EVAL_SEED = 10_000  # the first evaluation episode's seed, offset by the run's seed
 
 # Checkpoints written before the run state had its own module pickled the episode under
 # this name; it must stay importable from here for them to load.
@@ -140,10 +146,11 @@ class Trainer:
         action = self.act()
         self.guard.check_action(action)
         env_action = self.scaler.to_env(action)
-        next_obs, reward, terminated, truncated, _ = self.env.step(env_action)
+        next_obs, reward, terminated, truncated, info = self.env.step(env_action)
         self.guard.check_transition(action, reward, next_obs)
         self.buffer.add(run.obs, action, float(reward), next_obs, terminated, truncated)
-        run.advance(env_action, float(reward), next_obs, bool(terminated or truncated))
+        run.advance(env_action, float(reward), next_obs, bool(terminated or truncated),
+                    dense_reward(info))  # fmt: skip
 
     def update(self) -> int:
         """One env step's learning (SPEC §4); returns the critic updates it made. Also counts,
@@ -179,11 +186,13 @@ class Trainer:
         c, run = self.config, self.run
         stats = self._learner_stats(consume)
         policy = greedy_policy(self.learner, self.scaler)
-        evaluation = evaluate_policy(policy, self.eval_env, c.eval_episodes, c.seed + EVAL_SEED)
+        first = eval_start_seed(c.seed)
+        evaluation = evaluate_policy(policy, self.eval_env, c.eval_episodes, first)
         self.guard.check_evaluation(evaluation)
         steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
         rate = steps / self._row_time if self._row_time else 0.0
-        row = metrics_row(run.step, evaluation, run.train_returns, run.elapsed, rate, stats)
+        row = metrics_row(run.step, evaluation, run.train_returns, run.train_dense_returns,
+                          run.elapsed, rate, stats)  # fmt: skip
         if consume:
             run.stats, self._row_time = HostStats(), 0.0
         return row

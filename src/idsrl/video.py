@@ -1,0 +1,456 @@
+"""Videos of a trained agent: greedy episodes rendered offscreen, written as a GIF or an MP4.
+
+:func:`record_video` plays greedy episodes of an :class:`idsrl.Agent` (the policy, episode loop
+and seeds of :meth:`idsrl.Agent.evaluate`) on a copy of the agent's task built with
+``render_mode="rgb_array"``, and writes the frames of ``env.render()`` with imageio: ``.gif``
+through its pillow plugin, ``.mp4`` through imageio-ffmpeg (``pip install 'idsrl[video]'``).
+The file is encoded to a temporary file beside the target and renamed over it, so a failed or
+interrupted encoding never leaves a half-written video (or destroys an older one).
+
+MuJoCo renders offscreen through OpenGL; :func:`select_gl_backend` picks the backend (EGL,
+else OSMesa) by probing each in a short subprocess, and records it in ``MUJOCO_GL``.
+
+When ``MUJOCO_GL`` is read (mujoco 3.x/4.x, Gymnasium 1.x):
+
+* ``import mujoco`` reads it once and binds ``mujoco.GLContext`` (and so ``mujoco.Renderer``)
+  to that backend, GLFW when it is unset; an invalid value, or ``osmesa`` without the OSMesa
+  library, makes the import itself fail. Changing it later does not rebind those names.
+* Gymnasium's ``MujocoRenderer`` does not use ``mujoco.GLContext``: it reads ``MUJOCO_GL``
+  again when an env first renders and imports ``mujoco.egl`` / ``mujoco.osmesa`` itself. So for
+  Gymnasium's MuJoCo envs it is enough to set ``MUJOCO_GL`` before the first ``render()``,
+  even if mujoco (or the env) was imported earlier with another backend.
+* What is fixed for the process is PyOpenGL's platform: ``mujoco.egl`` / ``mujoco.osmesa`` set
+  ``PYOPENGL_PLATFORM`` and PyOpenGL picks its platform once, at its first import. After one
+  backend has rendered, the other cannot be loaded in the same process, and
+  :func:`select_gl_backend` says so instead of choosing it.
+* dm_control (``dm_control/...`` ids, through shimmy) reads ``MUJOCO_GL`` when dm_control is
+  first imported, so :func:`record_video` selects the backend before it builds such an env.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from idsrl.envs import SparseReward, make_env, resolve_threshold
+from idsrl.errors import ConfigError, EnvError
+from idsrl.evaluation import eval_start_seed, evaluate_policy
+from idsrl.io import _fsync_dir, _umask
+
+if TYPE_CHECKING:
+    from idsrl.agent import Agent
+
+__all__ = [
+    "GL_BACKENDS",
+    "MAX_GIF_FPS",
+    "VIDEO_SUFFIXES",
+    "check_video_path",
+    "record_video",
+    "select_gl_backend",
+]
+
+GL_BACKENDS = ("egl", "osmesa")
+"""The offscreen backends :func:`select_gl_backend` probes, in this order."""
+
+VIDEO_SUFFIXES = (".gif", ".mp4")
+"""The file types :func:`record_video` writes."""
+
+MAX_GIF_FPS = 30
+"""GIFs keep every k-th frame, the smallest k that plays at most this many frames a second."""
+
+DEFAULT_FPS = 30
+"""The frame rate of an env whose metadata has no ``render_fps``."""
+
+VIDEO_EXTRA_HINT = "pip install 'idsrl[video]'"
+
+PROBE_TIMEOUT_S = 30.0
+"""How long one backend's probe subprocess may take (importing mujoco is most of it)."""
+
+# Gymnasium's MujocoRenderer knows exactly these MUJOCO_GL values (case-sensitive).
+_GYMNASIUM_BACKENDS = ("egl", "osmesa", "glfw")
+
+# Creates a tiny context of the backend named by MUJOCO_GL and makes it current.
+_PROBE = "import mujoco\nctx = mujoco.GLContext(16, 16)\nctx.make_current()\nctx.free()\n"
+
+_FIX_HINT = (
+    "install the EGL (e.g. apt install libegl1) or OSMesa (e.g. apt install libosmesa6) "
+    "libraries, or set MUJOCO_GL to a backend that works on this machine"
+)
+
+
+def select_gl_backend() -> str:
+    """The OpenGL backend MuJoCo renders with offscreen, set in ``os.environ["MUJOCO_GL"]``.
+
+    A ``MUJOCO_GL`` that is already set is respected (it must be one that Gymnasium's
+    renderer accepts: ``egl``, ``osmesa`` or ``glfw``). Otherwise ``egl`` and then ``osmesa``
+    are each probed in a subprocess that imports mujoco and makes a small ``GLContext``
+    current; the first that works is set and returned. A backend that cannot load in this
+    process because PyOpenGL is already set up for another platform is not chosen (see the
+    module docstring: that, not the time mujoco was imported, is what fixes the backend).
+
+    Raises:
+        ConfigError: ``MUJOCO_GL`` holds a value Gymnasium's renderer does not accept.
+        EnvError: no backend works (the message names each one tried and why it failed), or
+            ``MUJOCO_GL`` names a backend PyOpenGL in this process can no longer load.
+    """
+    chosen = os.environ.get("MUJOCO_GL", "")
+    fixed = _pyopengl_platform()
+    if chosen:
+        if chosen not in _GYMNASIUM_BACKENDS:
+            raise ConfigError(
+                f"MUJOCO_GL={chosen!r} is not a backend Gymnasium's MuJoCo renderer accepts "
+                f"({', '.join(_GYMNASIUM_BACKENDS)}); set one of those, or unset it to let "
+                f"idsrl probe {' and '.join(GL_BACKENDS)}"
+            )
+        if chosen in GL_BACKENDS and fixed is not None and fixed != chosen:
+            raise EnvError(
+                f"MUJOCO_GL={chosen} cannot load in this process: "
+                f"{_platform_note(fixed)}; run in a fresh process with MUJOCO_GL={fixed}, or "
+                f"set MUJOCO_GL={chosen} before anything imports OpenGL"
+            )
+        return chosen
+    failures = []
+    for backend in GL_BACKENDS:
+        reason = _platform_note(fixed) if fixed not in (None, backend) else _probe(backend)
+        if reason is None:
+            os.environ["MUJOCO_GL"] = backend
+            return backend
+        failures.append(f"MUJOCO_GL={backend}: {reason}")
+    raise EnvError(
+        f"no offscreen OpenGL backend works for MuJoCo rendering (tried {'; '.join(failures)}); "
+        f"{_FIX_HINT}"
+    )
+
+
+def _pyopengl_platform() -> str | None:
+    """PyOpenGL's platform (``egl``, ``osmesa``, ``glx``, ...) if it is already fixed for this
+    process: chosen by its import, or about to be chosen from ``PYOPENGL_PLATFORM``."""
+    platform_module = sys.modules.get("OpenGL.platform")
+    platform = getattr(platform_module, "PLATFORM", None)
+    if platform is not None:
+        return type(platform).__name__.removesuffix("Platform").lower()
+    value = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower()
+    return value or None
+
+
+def _platform_note(platform: str | None) -> str:
+    return (
+        f"PyOpenGL in this process is set up for the {platform} platform (PYOPENGL_PLATFORM, "
+        "or an earlier import of OpenGL; it is chosen once per process)"
+    )
+
+
+def _probe(backend: str) -> str | None:
+    """``None`` if ``backend`` can make a GL context current, else a one-line reason."""
+    env = dict(os.environ, MUJOCO_GL=backend)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=PROBE_TIMEOUT_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        return f"the probe timed out after {PROBE_TIMEOUT_S:g} s"
+    except OSError as exc:
+        return f"could not start the probe: {exc}"
+    if done.returncode == 0:
+        return None
+    lines = [line.strip() for line in done.stderr.splitlines() if line.strip()]
+    reason = lines[-1] if lines else f"the probe exited with status {done.returncode}"
+    return reason if len(reason) <= 200 else reason[:197] + "..."
+
+
+def record_video(
+    agent: Agent,
+    path: Path,
+    episodes: int = 1,
+    seed: int | None = None,
+    fps: int | None = None,
+    width: int = 480,
+    height: int = 480,
+) -> dict[str, float]:
+    """Render ``episodes`` greedy episodes of ``agent`` offscreen and write them to ``path``.
+
+    The episodes are those of ``agent.evaluate(episodes, seed)``: the greedy policy, reset
+    seeds ``seed, seed + 1, ...`` (default: the run's evaluation start states,
+    :func:`idsrl.evaluation.eval_start_seed`), on the agent's task (sparsified as it was
+    trained) built with ``render_mode="rgb_array"``. Each episode contributes the frame after
+    ``reset`` and one after every step; frames are ``height x width`` RGB (a MuJoCo env
+    renders at that size, other envs' frames are resized).
+
+    ``fps`` is the rate the env's frames play at; the default, the env's
+    ``metadata["render_fps"]`` (125 for MuJoCo's Hopper), is real time. An MP4 keeps every
+    frame at ``fps``. A GIF keeps every k-th frame, for the smallest k with ``fps / k <=
+    MAX_GIF_FPS`` (Hopper: every 5th, 25 fps), so it still plays at the same speed while
+    staying small and playable: GIF delays are whole hundredths of a second, and browsers
+    slow down delays under 2/100 s. The delay is rounded to a hundredth. A GIF loops forever.
+    Pillow merges consecutive identical frames into one longer frame, so a GIF of a scene that
+    stands still can hold fewer frames than ``frames`` (its timing is unchanged).
+
+    Returns:
+        ``return_mean``/``return_std`` of the env's (sparse, if sparsified) return, with
+        ``dense_return_mean``/``dense_return_std`` too when the task is sparse,
+        ``length_mean``, ``episodes``, ``frames`` (frames written) and ``fps`` (the file's
+        playback rate).
+
+    Raises:
+        ConfigError: an extension other than .gif/.mp4, a bad count or size, imageio missing,
+            or imageio-ffmpeg missing for an .mp4.
+        EnvError: the env cannot be built or does not render RGB frames, or no OpenGL
+            backend works (see :func:`select_gl_backend`).
+    """
+    path = Path(path)
+    suffix = check_video_path(path)
+    _check_args(suffix, episodes, fps, width, height)
+    imageio = _import_imageio(suffix)
+    if seed is None:
+        seed = eval_start_seed(agent.config.seed)
+
+    config = agent.config
+    env_id = config.env
+    tau = resolve_threshold(
+        env_id,
+        sparsity=config.sparsity,
+        sparse_threshold=config.sparse_threshold,
+        env_kwargs=config.env_kwargs,
+    )
+    kwargs = dict(config.env_kwargs)
+    gymnasium_mujoco = _gymnasium_mujoco(env_id)
+    if gymnasium_mujoco:
+        kwargs.update(width=width, height=height)
+    gl_selected = gymnasium_mujoco or env_id.split(":")[-1].startswith("dm_control/")
+    if gl_selected:  # before the env is built: dm_control reads MUJOCO_GL at its import
+        select_gl_backend()
+    # The threshold is resolved above: the shipped table is keyed by the task's own kwargs.
+    env = make_env(env_id, env_kwargs=kwargs, sparse_threshold=tau, render_mode="rgb_array")
+    try:
+        if not gl_selected and hasattr(env.unwrapped, "mujoco_renderer"):
+            select_gl_backend()  # Gymnasium reads MUJOCO_GL at the first render()
+        sparse = isinstance(env, SparseReward)
+        rate = float(fps if fps is not None else env.metadata.get("render_fps") or DEFAULT_FPS)
+        keep_every = max(1, math.ceil(rate / MAX_GIF_FPS - 1e-9)) if suffix == ".gif" else 1
+        delay_cs = max(2, round(100 * keep_every / rate))
+        play_fps = 100 / delay_cs if suffix == ".gif" else rate
+
+        with (
+            _atomic_target(path, suffix) as tmp,
+            _open_writer(imageio, tmp, suffix, rate, 10 * delay_cs) as append,
+        ):
+            sink = _FrameSink(append, keep_every, width, height, env_id)
+            stats = evaluate_policy(agent.act, _Recorder(env, sink), episodes, seed)
+    finally:
+        env.close()
+
+    result = {
+        "return_mean": stats["eval_return_mean"],
+        "return_std": stats["eval_return_std"],
+    }
+    if sparse:
+        result["dense_return_mean"] = stats["eval_dense_return_mean"]
+        result["dense_return_std"] = stats["eval_dense_return_std"]
+    result.update(
+        length_mean=stats["eval_length_mean"],
+        episodes=float(episodes),
+        frames=float(sink.written),
+        fps=float(play_fps),
+    )
+    return result
+
+
+def check_video_path(path: Path) -> str:
+    """The video type (``.gif`` or ``.mp4``) of ``path``; a :class:`ConfigError` for any other
+    extension or a directory."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise ConfigError(
+            f"cannot write a video to {path}: the file name must end in "
+            f"{' or '.join(VIDEO_SUFFIXES)}, not {suffix or 'nothing'!r}"
+        )
+    if Path(path).is_dir():
+        raise ConfigError(f"cannot write a video to {path}: it is a directory")
+    return suffix
+
+
+def _check_args(suffix: str, episodes: int, fps: int | None, width: int, height: int) -> None:
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ConfigError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if fps is not None and (
+        isinstance(fps, bool) or not isinstance(fps, int | float) or not fps > 0
+    ):
+        raise ConfigError(f"fps must be a positive number, got {fps!r}")
+    for name, size in (("width", width), ("height", height)):
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise ConfigError(f"{name} must be an integer >= 1, got {size!r}")
+    if suffix == ".mp4" and (width % 2 or height % 2):
+        raise ConfigError(
+            f"an .mp4 (H.264, yuv420p) needs an even width and height, got {width}x{height}"
+        )
+
+
+def _import_imageio(suffix: str) -> Any:
+    """The imageio package, checked to be able to write ``suffix``."""
+    try:
+        imageio = importlib.import_module("imageio")
+        importlib.import_module("imageio.v2")
+        importlib.import_module("imageio.v3")
+    except ImportError as exc:
+        raise ConfigError(f"writing videos needs imageio: {VIDEO_EXTRA_HINT}") from exc
+    if suffix == ".mp4":
+        try:
+            ffmpeg = importlib.import_module("imageio_ffmpeg")
+            ffmpeg.get_ffmpeg_exe()
+        except (ImportError, RuntimeError) as exc:
+            raise ConfigError(
+                f"writing an .mp4 needs imageio-ffmpeg and its ffmpeg binary ({exc}): "
+                f"{VIDEO_EXTRA_HINT}, or write a .gif instead"
+            ) from exc
+    return imageio
+
+
+def _gymnasium_mujoco(env_id: str) -> bool:
+    """Whether the registry says ``env_id`` is one of Gymnasium's MuJoCo envs (which take
+    ``width`` and ``height``)."""
+    spec = gym.registry.get(env_id.split(":")[-1])
+    if spec is None:
+        return False
+    entry = spec.entry_point
+    module = entry.split(":")[0] if isinstance(entry, str) else getattr(entry, "__module__", "")
+    return str(module).startswith("gymnasium.envs.mujoco")
+
+
+@contextlib.contextmanager
+def _atomic_target(path: Path, suffix: str) -> Iterator[Path]:
+    """A temporary path beside ``path`` to encode to; renamed over ``path`` on success and
+    deleted on any error (or interrupt)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # The temporary keeps the real suffix: the encoders pick the format by it.
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
+    tmp = Path(name)
+    try:
+        # mkstemp creates the file 0600; give it the mode a plain open() would (0666 - umask).
+        os.fchmod(fd, 0o666 & ~_umask())
+        os.close(fd)
+        yield tmp
+        with open(tmp, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+@contextlib.contextmanager
+def _open_writer(
+    imageio: Any, tmp: Path, suffix: str, fps: float, delay_ms: int
+) -> Iterator[Callable[[np.ndarray], None]]:
+    """``append(frame)`` for an encoder writing ``tmp``; the file is complete on exit."""
+    if suffix == ".gif":
+        with imageio.v3.imopen(tmp, "w", plugin="pillow", extension=".gif") as file:
+
+            def append(frame: np.ndarray) -> None:
+                file.write(frame, is_batch=False, duration=delay_ms, loop=0)
+
+            yield append
+    else:
+        writer = imageio.v2.get_writer(
+            tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
+            macro_block_size=2,
+        )  # fmt: skip
+        try:
+            yield writer.append_data
+        finally:
+            writer.close()
+
+
+class _FrameSink:
+    """Checks each rendered frame and passes every ``keep_every``-th one to ``append``."""
+
+    def __init__(
+        self,
+        append: Callable[[np.ndarray], None],
+        keep_every: int,
+        width: int,
+        height: int,
+        env_id: str,
+    ) -> None:
+        self._append = append
+        self._keep_every = keep_every
+        self._size = (width, height)
+        self._env_id = env_id
+        self.rendered = 0
+        self.written = 0
+
+    def __call__(self, rendered: Any) -> None:
+        self._check(rendered)
+        keep = self.rendered % self._keep_every == 0
+        self.rendered += 1
+        if keep:
+            self._append(self._frame(rendered))
+            self.written += 1
+
+    def _check(self, rendered: Any) -> None:
+        if not (
+            isinstance(rendered, np.ndarray) and rendered.ndim == 3 and rendered.shape[-1] in (3, 4)
+        ):
+            got = type(rendered).__name__
+            if isinstance(rendered, np.ndarray):
+                got = f"an array of shape {rendered.shape}"
+            raise EnvError(
+                f"{self._env_id} does not render RGB frames with render_mode='rgb_array' "
+                f"(render() returned {got})"
+            )
+
+    def _frame(self, rendered: np.ndarray) -> np.ndarray:
+        frame = np.ascontiguousarray(rendered[..., :3], dtype=np.uint8)
+        width, height = self._size
+        if frame.shape[:2] != (height, width):
+            from PIL import Image  # imageio's own dependency
+
+            resized = Image.fromarray(frame).resize((width, height), Image.Resampling.BILINEAR)
+            frame = np.asarray(resized)
+        return frame
+
+
+class _Recorder(gym.Wrapper[Any, Any, Any, Any]):
+    """Sends ``env.render()`` to ``sink`` after every reset and step."""
+
+    def __init__(self, env: gym.Env[Any, Any], sink: Callable[[Any], None]) -> None:
+        super().__init__(env)
+        self._sink = sink
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        out = self.env.reset(seed=seed, options=options)
+        self._record()
+        return out
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        out = self.env.step(action)
+        self._record()
+        return out
+
+    def _record(self) -> None:
+        try:
+            rendered = self.env.render()
+        except gym.error.DependencyNotInstalled as exc:
+            raise EnvError(
+                f"rendering {self.spec.id if self.spec else 'this env'} needs a dependency "
+                f"that is not installed: {exc}"
+            ) from exc
+        self._sink(rendered)
