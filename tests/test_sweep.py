@@ -231,6 +231,10 @@ def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path)
     assert {(c.steps, c.eval_every, c.eval_episodes, c.tensorboard) for c in configs} == {
         (100_000, 5000, 10, False)
     }
+    # sac (and so its SB3 reference) in float32, like for like; the rest at the default.
+    dtypes = {(c.algo, c.matmul_dtype) for c in configs}
+    assert dtypes == {("sac", "float32"), ("ids", "auto"), ("sunrise", "auto"),
+                      ("ids-fixed", "auto")}  # fmt: skip
 
 
 def test_results_keeps_finished_runs_and_counts_them_done(tmp_path: Path) -> None:

@@ -74,6 +74,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         seeds=[0, 1, 2],
         steps=100_000,
         overrides=_STUDY_100K,
+        # sac gains ~6% from bfloat16 here (issue 11): float32 keeps it like for like with
+        # the float32-only SB3 reference it is checked against.
+        algo_overrides={"sac": {"matmul_dtype": "float32"}},
         stages=[
             dict(algos=["ids", "sac"], envs=["Hopper-v5"], sparsities=[0.0, 0.9]),
             dict(algos=["sb3-sac"], envs=["Hopper-v5"], sparsities=[0.0]),
@@ -140,7 +143,7 @@ def expand(args: SweepArgs) -> list[Config]:
     seed (see the module docstring)."""
     values = dataclasses.asdict(args)
     preset: dict[str, Any] = PRESETS[args.preset] if args.preset is not None else {}
-    not_grid = ("overrides", "variants", "stages")
+    not_grid = ("overrides", "variants", "stages", "algo_overrides")
     values.update({k: v for k, v in preset.items() if k not in not_grid})
     base = to_json_dict(Config())
     overrides = {**preset.get("overrides", {}), **args.overrides}
@@ -156,6 +159,7 @@ def expand(args: SweepArgs) -> list[Config]:
         if unknown:
             raise ConfigError(f"unknown config key(s) in {where}: {', '.join(unknown)}")
     base.update(overrides)
+    by_algo: dict[str, JsonDict] = preset.get("algo_overrides", {})
     configs = []
     for stage in preset.get("stages", [{}]):
         grid = {**values, **stage}
@@ -168,6 +172,7 @@ def expand(args: SweepArgs) -> list[Config]:
                         for algo in grid["algos"]:
                             run = dict(base, algo=EXTERNAL_ALGOS.get(algo, algo), env=env,
                                        seed=seed, steps=grid["steps"])  # fmt: skip
+                            run.update(by_algo.get(EXTERNAL_ALGOS.get(algo, algo), {}))
                             run.update(changes)
                             run["sparsity"] = sparsity or None
                             run["out"] = str(root / task / algo / f"seed{seed}")
