@@ -173,6 +173,17 @@ def test_bench_rejects_bad_counts(field: str, value: int) -> None:
         run_bench(args)
 
 
+def test_bench_overrides_reach_the_benchmarked_config() -> None:
+    from idsrl.bench import bench_config
+    from idsrl.errors import ConfigError
+
+    args = BenchArgs(env="Pendulum-v1", sb3=False, overrides={"utd_variance_scale": 1e-6})
+    assert bench_config(args, "ids").utd_variance_scale == 1e-6
+    assert bench_config(BenchArgs(env="Pendulum-v1"), "ids").utd_variance_scale == 1.0
+    with pytest.raises(ConfigError, match="unknown config key"):
+        bench_config(dataclasses.replace(args, overrides={"bogus": 1}), "ids")
+
+
 def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) -> None:
     from idsrl.resources import SharedCPUWarning, warn_if_cpu_shared
 

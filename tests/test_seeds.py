@@ -110,6 +110,45 @@ def test_dynamic_utd_seeds_stop_on_their_own_coins() -> None:
     assert counts[0] != counts[1] and max(per_step) > 2
 
 
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},  # ids: the ensemble pool, a subset of it, the members' own entropy terms
+        {"entropy_term": "own"},
+        {"target_subset": 3},  # the whole pool of 3 members: no subset drawn, no gather
+        # each member's own critics, a subset of 2 of 3 (REDQ-like)
+        {"target_pool": "own", "critics_per_member": 3, "target_subset": 2},
+        # SUNRISE-like: each member's own pair, the weighted backup
+        {
+            "target_pool": "own",
+            "critics_per_member": 2,
+            "target_subset": 2,
+            "backup_temperature": 20.0,
+            "loss_normalization": "sunrise",
+        },
+    ],
+)
+def test_a_seed_that_sat_out_and_the_seeds_that_went_on_are_their_lone_runs(
+    changes: dict[str, object],
+) -> None:
+    """With a stop probability near 1/2 the seeds' dynamic-UTD loops differ in length: the
+    updates where some seeds sit out run the others' networks only (a gathered subset of the
+    ensemble). Every seed still ends bit for bit where its lone run does."""
+    torch.set_num_threads(1)
+    config = _config("ids", utd_variance_scale=1e-9, max_critic_updates=6, **changes)
+    together, _ = _learn(config, [0, 1, 2], 8)
+    counts = together.stats.seed_critic_updates
+    assert counts is not None and len(set(counts)) > 1  # some updates ran a subset
+    for which, seed in enumerate((0, 1, 2)):
+        alone, _ = _learn(config, [seed], 8)
+        mine, theirs = _seed_slice(together, which), _seed_slice(alone, 0)
+        for key in mine:
+            assert torch.equal(mine[key], theirs[key]), f"seed {seed}: {key} differs"
+        for field in ("critic_loss", "target_var", "q_mean", "q_std"):
+            assert torch.equal(getattr(together.stats, field)[which],
+                               getattr(alone.stats, field)[0]), field  # fmt: skip
+
+
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_seed_in_the_batched_learner_is_its_lone_run(algo: str) -> None:
     """The plain learner (torch.optim.Adam, fused) and seed 3 of a batched learner of seeds

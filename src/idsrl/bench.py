@@ -19,13 +19,13 @@ import json
 import statistics
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
 import torch
 
-from idsrl.config import Algo, Config, resolve
+from idsrl.config import Algo, Config, JsonDict, resolve
 from idsrl.errors import ConfigError
 from idsrl.flops import (
     Shapes,
@@ -138,6 +138,10 @@ class BenchArgs:
     learner) against K lone runs of those seeds, in alternating rounds, per algorithm and
     precision: the ratio is the K lone runs' time for a block of steps each, one after
     another, over the batched process's time for the same env steps."""
+    overrides: JsonDict = field(default_factory=dict)
+    """Further Config fields of every benchmarked run, as JSON; e.g. '{"utd_variance_scale":
+    1e-6}' holds the dynamic UTD near its late-training regime (stop probability ~1/2, UTD
+    ~2) instead of the UTD ~1 of a fresh run."""
     json: Path | None = None
     """Write the results as JSON to this file."""
 
@@ -158,7 +162,11 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
         tensorboard=False, compile=args.compile, threads=args.threads,
         matmul_dtype=matmul_dtypes(args)[0],  # type: ignore[arg-type]
     )  # fmt: skip
-    return resolve(dataclasses.replace(config, **changes))
+    known = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(args.overrides) - known)
+    if unknown:
+        raise ConfigError(f"unknown config key(s) in --overrides: {', '.join(unknown)}")
+    return resolve(dataclasses.replace(config, **{**args.overrides, **changes}))
 
 
 class AlgoTimer:

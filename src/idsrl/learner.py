@@ -201,30 +201,49 @@ class EnsembleLearner:
     # --- policy sampling ------------------------------------------------------------------
 
     def sample_actions(
-        self, obs: Tensor, active: Sequence[bool] | None = None
+        self, obs: Tensor, rows: Sequence[int] | None = None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Reparameterised actions of every member: ``(a, pre_tanh, log_pi, mean, log_std)``.
 
         ``obs`` is ``[B, obs]`` (one seed) or ``[S, B, obs]``; ``a`` and the rest are ``[S*N,
-        B, A]``, ``log_pi`` is ``[S*N, B]``. A seed not ``active`` draws no noise (zeros).
+        B, A]``, ``log_pi`` is ``[S*N, B]``. ``rows``: the positions of the seeds ``obs``
+        holds (``[len(rows), B, obs]``), when not all of them; only those seeds' policies run
+        and only their generators draw.
         """
         if obs.dim() == 3:
             obs = self._per_seed(obs, self.n)
-        mean, log_std = self._actor_fn(obs)
+        index = None if rows is None else self._blocks(rows, self.n)
+        mean, log_std = self._actor_fn(obs, index)
         shape = (self.n, *mean.shape[1:])
         noise = torch.cat([
             torch.randn(shape, generator=g, device=self.device)
-            if active is None or active[i] else torch.zeros(shape, device=self.device)
-            for i, g in enumerate(self.generators)
+            for g in self._seed_generators(rows)
         ]) if self.s > 1 else torch.randn(mean.shape, generator=self.generator,
                                           device=self.device)  # fmt: skip
         pre_tanh = mean + log_std.exp() * noise
         log_pi = fm.squashed_gaussian_log_prob(pre_tanh, mean, log_std)
         return torch.tanh(pre_tanh), pre_tanh, log_pi, mean, log_std
 
-    def _subset(self, size: int, active: Sequence[bool] | None = None) -> Tensor | None:
-        """A random ``target_subset`` of ``range(size)`` per seed, ``[S, M]``, or None when
-        that is all of it. A seed not ``active`` draws nothing (its row is ``0 ... M-1``).
+    def _seed_generators(self, rows: Sequence[int] | None) -> list[torch.Generator]:
+        """The generators of the seeds at ``rows`` (all seeds' without)."""
+        return self.generators if rows is None else [self.generators[i] for i in rows]
+
+    def _blocks(self, rows: Sequence[int], size: int) -> Tensor:
+        """The indices of the ``size`` consecutive networks of each seed at ``rows`` in the
+        ensemble's member axis (``size`` = N: actors; = E: critics), ``[len(rows) * size]``."""
+        first = torch.tensor(list(rows), device=self.device).unsqueeze(1) * size
+        return (first + torch.arange(size, device=self.device)).flatten()
+
+    @staticmethod
+    def _active_rows(active: Sequence[bool] | None) -> list[int] | None:
+        """The positions of the ``active`` seeds when some sit out; None when all step."""
+        if active is None or all(active):
+            return None
+        return [i for i, on in enumerate(active) if on]
+
+    def _subset(self, size: int, rows: Sequence[int] | None = None) -> Tensor | None:
+        """A random ``target_subset`` of ``range(size)`` per seed (of the seeds at ``rows``,
+        whose generators alone draw), ``[S, M]``, or None when that is all of it.
 
         The min over the subset does not depend on its order, so a subset of everything is
         the whole pool (SAC's twin-min, SUNRISE): no draw, and no gather of target weights.
@@ -235,44 +254,51 @@ class EnsembleLearner:
             return None
         return torch.stack([
             torch.randperm(size, generator=g, device=self.device)[:k]
-            if active is None or active[i] else torch.arange(k, device=self.device)
-            for i, g in enumerate(self.generators)
+            for g in self._seed_generators(rows)
         ])  # fmt: skip
 
     # --- critic ---------------------------------------------------------------------------
 
     @torch.no_grad()
-    def targets(
-        self, batch: Batch, active: Sequence[bool] | None = None
-    ) -> tuple[Tensor, Tensor | None]:
+    def targets(self, batch: Batch) -> tuple[Tensor, Tensor | None]:
         """SPEC §3 targets ``y`` ``[N, B]``, and SUNRISE's backup weight ``[B]`` (or None);
         for a seed-axis batch ``[S, N, B]`` and ``[S, B]``."""
         if batch.reward.dim() == 1:
             y, weight = self._targets(_with_seed_axis(batch), None)
             return y[0], None if weight is None else weight[0]
-        return self._targets(batch, active)
+        return self._targets(batch, None)
 
     @torch.no_grad()
-    def _targets(self, batch: Batch, active: Sequence[bool] | None) -> tuple[Tensor, Tensor | None]:
+    def _targets(self, batch: Batch, rows: Sequence[int] | None) -> tuple[Tensor, Tensor | None]:
+        """The targets of a seed-axis batch; ``rows``: the positions of the seeds it holds
+        when not all of them (only their networks run, only their generators draw)."""
         c = self.config
         n, e, a_dim = self.n, self.num_critics, self.act_dim
         seeds, batch_size = batch.reward.shape
-        next_a, pre_tanh, log_pi, mean, log_std = self.sample_actions(batch.next_obs, active)
+        next_a, pre_tanh, log_pi, mean, log_std = self.sample_actions(batch.next_obs, rows)
         alpha = self.log_alpha.detach().exp()
+        seed_critic = self._seed_critic  # [S, 1]: each seed's first critic
+        if rows is not None:
+            alpha = alpha[self._blocks(rows, n)]
+            seed_critic = seed_critic[torch.tensor(list(rows), device=self.device)]
         own_entropy = (alpha.unsqueeze(-1) * log_pi).view(seeds, 1, n, batch_size)
         if c.target_pool == "ensemble":
-            subset = self._subset(e, active)  # [S, M] critic ids, shared by a seed's members
+            subset = self._subset(e, rows)  # [S, M] critic ids, shared by a seed's members
             m = e if subset is None else subset.shape[1]
             flat_a = next_a.reshape(seeds, 1, n * batch_size, a_dim).expand(-1, m, -1, -1)
             flat_a = flat_a.reshape(seeds * m, n * batch_size, a_dim)
             flat_obs = self._per_seed(batch.next_obs.repeat(1, n, 1), m)
-            index = None if subset is None else (subset + self._seed_critic).flatten()
+            if subset is None:
+                index = None if rows is None else self._blocks(rows, e)
+            else:
+                index = (subset + seed_critic).flatten()
             next_q = self._target_fn(flat_obs, flat_a, index=index)
             next_q = next_q.view(seeds, m, n, batch_size)
             if c.entropy_term == "member":
                 j = self.critic_member.expand(seeds, -1) if subset is None else (
                     self.critic_member[subset])  # fmt: skip
-                jg = (j + self._seed_member).flatten()  # [S*M] actor members
+                # [S*M] actor members, as positions in this call's sampled actions.
+                jg = (j + self._seed_member[:seeds]).flatten()
                 log_pi_j = fm.squashed_gaussian_log_prob(
                     pre_tanh.view(seeds, 1, n, batch_size, a_dim),
                     mean[jg].view(seeds, m, 1, batch_size, a_dim),
@@ -282,11 +308,11 @@ class EnsembleLearner:
             else:
                 entropy = own_entropy
         else:
-            s = self._subset(self.per, active)  # [S, M] positions within a member's critics
+            s = self._subset(self.per, rows)  # [S, M] positions within a member's critics
             m = self.per if s is None else s.shape[1]
-            index = None
+            index = None if rows is None else self._blocks(rows, e)
             if s is not None:
-                index = self._member_first + s.unsqueeze(1) + self._seed_critic.unsqueeze(1)
+                index = self._member_first + s.unsqueeze(1) + seed_critic.unsqueeze(1)
                 index = index.flatten()  # [S*N*M]
             own_a = next_a.view(seeds, n, 1, batch_size, a_dim).expand(-1, -1, m, -1, -1)
             own_a = own_a.reshape(seeds * n * m, batch_size, a_dim)
@@ -315,22 +341,28 @@ class EnsembleLearner:
         assert c.loss_normalization is not None
         plain = batch.reward.dim() == 1
         seed_batch = _with_seed_axis(batch) if plain else batch
+        # When some seeds sit out, only the others' networks run: their rows of the batch,
+        # their critics (gathered by index; the gradients of the rest are zeros, and the
+        # optimizer does not step them), their targets.
+        rows = self._active_rows(active)
+        pos = None if rows is None else torch.tensor(rows, device=self.device)
+        if pos is not None:
+            seed_batch = Batch(*(getattr(seed_batch, f.name).index_select(0, pos)
+                                 for f in dataclasses.fields(Batch)))  # fmt: skip
         seeds = seed_batch.reward.shape[0]
-        y, weight = self._targets(seed_batch, active)
+        y, weight = self._targets(seed_batch, rows)
         obs = self._per_seed(seed_batch.obs, self.num_critics)
         act = seed_batch.act.unsqueeze(1).expand(-1, self.num_critics, -1, -1)
-        q = self._critic_fn(obs, act.reshape(-1, *act.shape[2:]))  # [S*E, B]
+        index = None if rows is None else self._blocks(rows, self.num_critics)
+        q = self._critic_fn(obs, act.reshape(-1, *act.shape[2:]), index)  # [S*E, B]
         q_seed = q.view(seeds, self.n, self.per, -1)
         losses = _stack([
             fm.critic_loss(q_seed[i], y[i], seed_batch.mask[i], c.loss_normalization,
                            None if weight is None else weight[i])
             for i in range(seeds)
         ])  # fmt: skip
-        # A mask only when some seed sits out (no tensor built per update otherwise).
-        some_out = active is not None and not all(active)
-        on = torch.tensor(active, device=self.device) if some_out else None
         self.critic_opt.zero_grad(set_to_none=True)
-        (losses[0] if seeds == 1 and on is None else _masked_sum(losses, on)).backward()
+        (losses[0] if seeds == 1 else losses.sum()).backward()
         if self.batched:
             self.critic_opt.step(active)
         else:
@@ -343,8 +375,8 @@ class EnsembleLearner:
         else:  # the stepping seeds' critics only, each block as a lone run's
             e = self.num_critics
             for i in (i for i, on_i in enumerate(active) if on_i):
-                rows = slice(i * e, (i + 1) * e)
-                polyak_update([t[rows] for t in target], [o[rows] for o in online], c.tau)
+                block = slice(i * e, (i + 1) * e)
+                polyak_update([t[block] for t in target], [o[block] for o in online], c.tau)
         v = _stack([fm.target_variance(y[i]) for i in range(seeds)])
         with torch.no_grad():
             st = self.stats
@@ -355,17 +387,18 @@ class EnsembleLearner:
             values: tuple[Tensor, ...] = (losses.detach(), v, q_mean, q_std)
             if plain:
                 values = tuple(x[0] for x in values)
-            elif on is not None:
-                values = tuple(x * on for x in values)
+            elif pos is not None:  # the seeds that sat out add nothing
+                values = tuple(torch.zeros(self.s, device=self.device).index_copy_(0, pos, x)
+                               for x in values)  # fmt: skip
             st.critic_loss += values[0]
             st.target_var += values[1]
             st.q_mean += values[2]
             st.q_std += values[3]
             st.critic_updates += 1 if active is None else sum(active)
             if st.seed_critic_updates is not None:
-                for i in range(seeds):
+                for i in range(self.s):
                     st.seed_critic_updates[i] += 1 if active is None else int(active[i])
-        return v[0] if plain else v
+        return v[0] if plain else values[1]
 
     # --- actor and temperature ------------------------------------------------------------
 
@@ -650,12 +683,6 @@ def _with_seed_axis(batch: Batch) -> Batch:
         reward=batch.reward.unsqueeze(0), next_obs=batch.next_obs.unsqueeze(0),
         terminated=batch.terminated.unsqueeze(0), mask=batch.mask.unsqueeze(0),
     )  # fmt: skip
-
-
-def _masked_sum(values: Tensor, on: Tensor | None) -> Tensor:
-    """The sum of the ``on`` entries of ``values`` (all without a mask): a seed that sits
-    out adds nothing, so its gradients are zeros."""
-    return values.sum() if on is None else torch.where(on, values, 0.0).sum()
 
 
 def _stack(values: list[Tensor]) -> Tensor:

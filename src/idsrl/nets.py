@@ -348,11 +348,12 @@ class EnsembleActor(nn.Module):
         self.net = EnsembleMLP(members, obs_dim, 2 * act_dim, hidden, generator, matmul_dtype)
         self._forward = self.net.reference_forward if reference else self.net
 
-    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """``obs`` ``[B, obs]`` or ``[N, B, obs]`` -> ``(mean, log_std)``, each ``[N, B, A]``."""
+    def forward(self, obs: Tensor, index: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``obs`` ``[B, obs]`` or ``[N, B, obs]`` -> ``(mean, log_std)``, each ``[N, B, A]``;
+        with ``index`` the policies of those members only (``N = len(index)``)."""
         if obs.dim() == 2:
             obs = obs.unsqueeze(0)
-        out = self._forward(obs)
+        out = self._forward(obs, index)
         mean, log_std = out.split(self.act_dim, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
