@@ -154,8 +154,10 @@ class Config:
     """k: actions each actor proposes per step (K = k*N candidates)."""
     ids_lambda: float = 0.1
     """lambda of the regret surrogate (eq. 4)."""
-    ids_eta: float = 1.0
-    """eta, the weight of the information gain in the score (eq. 6); 0 is conservative."""
+    ids_eta: float = 10.0
+    """eta, the weight of the information gain in the score (eq. 6); 0 is conservative. 10:
+    the best of {0, 1, 10, 100} on sparse Hopper-v5 at 50K steps, and no worse than 1 on
+    dense Hopper-v5 (2-3 seeds each, docs/results/sensitivity/)."""
     ids_scale: Literal["none", "sigma"] = "none"
     """'none': eq. 6 as in the paper, Delta^2 - eta*log(1+var), in Q units. 'sigma': eq. 6 of
     Q/s, (Delta/s)^2 - eta*log(1+var/s^2), with s a running mean of the candidates' sigma
