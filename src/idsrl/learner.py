@@ -157,6 +157,8 @@ class EnsembleLearner:
         self._seed_member = (torch.arange(self.s, device=device) * self.n).unsqueeze(1)
         self._seed_critic = self._seed_member * self.per
         self.stats = self._zero_stats()
+        # Index tensors of subsets of seeds (_blocks), kept so a partial update allocates none.
+        self._block_index: dict[tuple[tuple[int, ...], int], Tensor] = {}
         # Diagnostics of the behaviour steps, and the running Q scale of --ids-scale sigma:
         # acting (idsrl.acting) writes them, peek_stats reads the one and checkpoints both.
         # One of each per seed (the first is the one run's).
@@ -231,8 +233,11 @@ class EnsembleLearner:
     def _blocks(self, rows: Sequence[int], size: int) -> Tensor:
         """The indices of the ``size`` consecutive networks of each seed at ``rows`` in the
         ensemble's member axis (``size`` = N: actors; = E: critics), ``[len(rows) * size]``."""
-        first = torch.tensor(list(rows), device=self.device).unsqueeze(1) * size
-        return (first + torch.arange(size, device=self.device)).flatten()
+        key = (tuple(rows), size)
+        if key not in self._block_index:  # at most 2**S subsets: built once each, then reused
+            first = torch.tensor(list(rows), device=self.device).unsqueeze(1) * size
+            self._block_index[key] = (first + torch.arange(size, device=self.device)).flatten()
+        return self._block_index[key]
 
     @staticmethod
     def _active_rows(active: Sequence[bool] | None) -> list[int] | None:
@@ -280,7 +285,7 @@ class EnsembleLearner:
         seed_critic = self._seed_critic  # [S, 1]: each seed's first critic
         if rows is not None:
             alpha = alpha[self._blocks(rows, n)]
-            seed_critic = seed_critic[torch.tensor(list(rows), device=self.device)]
+            seed_critic = self._blocks(rows, e).view(-1, e)[:, :1]  # each seed's first critic
         own_entropy = (alpha.unsqueeze(-1) * log_pi).view(seeds, 1, n, batch_size)
         if c.target_pool == "ensemble":
             subset = self._subset(e, rows)  # [S, M] critic ids, shared by a seed's members
@@ -345,7 +350,7 @@ class EnsembleLearner:
         # their critics (gathered by index; the gradients of the rest are zeros, and the
         # optimizer does not step them), their targets.
         rows = self._active_rows(active)
-        pos = None if rows is None else torch.tensor(rows, device=self.device)
+        pos = None if rows is None else self._blocks(rows, 1)
         if pos is not None:
             seed_batch = Batch(*(getattr(seed_batch, f.name).index_select(0, pos)
                                  for f in dataclasses.fields(Batch)))  # fmt: skip
