@@ -21,6 +21,8 @@ def test_train_then_evaluate(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main(["train", "--algo", "ids", *TINY, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "final evaluation at step 120" in printed
+    # --no-tensorboard: the closing line lists what the directory holds, without tb/
+    assert "(metrics.csv, checkpoints/)" in printed
     with open(out / "metrics.csv") as handle:
         assert [int(r["step"]) for r in csv.DictReader(handle)] == [60, 120]
     assert main(["evaluate", str(out), "--episodes", "1"]) == 0

@@ -70,13 +70,21 @@ def _train(cmd: TrainCommand) -> int:
             total = sum(r.metrics[-1]["env_steps_per_s"] for r in results)
             print(f"{len(results)} seeds in one process: {total:.0f} env-steps/s in all")
         if cmd.config.out is not None:
-            print(f"runs saved in {cmd.config.out}/seed<k> (metrics.csv, tb/, checkpoints/)")
+            first = Path(cmd.config.out) / f"seed{cmd.config.seeds[0]}"
+            print(f"runs saved in {cmd.config.out}/seed<k> ({_saved(first)})")
         return 0
     result = train(cmd.config, resume=cmd.resume is not None, overwrite=cmd.overwrite)
     _print_result(result.metrics, cmd.config.eval_episodes)
     if result.run_dir is not None:
-        print(f"run saved in {result.run_dir} (metrics.csv, tb/, checkpoints/)")
+        print(f"run saved in {result.run_dir} ({_saved(Path(result.run_dir))})")
     return 0
+
+
+def _saved(run_dir: Path) -> str:
+    """The outputs a run directory holds, as the line after training lists them."""
+    names = [("metrics.csv", "metrics.csv"), ("tb", "tb/"), ("checkpoints", "checkpoints/")]
+    found = [shown for name, shown in names if (run_dir / name).exists()]
+    return ", ".join(found) if found else "empty"
 
 
 def _print_result(metrics: list[dict[str, float]], episodes: int, prefix: str = "") -> None:
