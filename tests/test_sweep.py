@@ -263,3 +263,27 @@ def test_results_keeps_finished_runs_and_counts_them_done(tmp_path: Path) -> Non
                                overrides=overrides))  # fmt: skip
     assert [run_state(c, kept / r) for c, r in zip(configs, runs, strict=True)] == ["done"] * 2
     assert [run_state(c) for c in configs] == ["new", "new"]
+
+
+def test_only_trains_the_runs_its_patterns_pick(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "runs"
+    flags = ["sweep", "--out", str(out), "--envs", "Pendulum-v1", "InvertedPendulum-v5",
+             "--algos", "sac", "ids", "--seeds", "0", "1", "--steps", "40",
+             "--overrides", OVERRIDES.replace('"learning_starts": 40', '"learning_starts": 20'),
+             ]  # fmt: skip
+    assert main([*flags, "--only", "Pendulum-v1/sac/*", "--dry-run"]) == 0
+    listed = dict(line.split()[::-1] for line in capsys.readouterr().out.splitlines()
+                  if line.split()[0] in ("new", "skip"))  # fmt: skip
+    picked = sorted(Path(p).relative_to(out).as_posix() for p, s in listed.items() if s == "new")
+    assert picked == ["Pendulum-v1/sac/seed0", "Pendulum-v1/sac/seed1"] and len(listed) == 8
+    # A real sitting trains the picked run only and leaves every other directory alone.
+    assert main([*flags, "--only", "InvertedPendulum-v5/sac/seed0"]) == 0
+    assert (out / "InvertedPendulum-v5/sac/seed0/metrics.csv").is_file()
+    assert sorted(p.relative_to(out).as_posix() for p in out.glob("*/*/seed*")) == [
+        "InvertedPendulum-v5/sac/seed0"
+    ]
+    # A pattern that picks nothing is a clear error, not a silent no-op.
+    assert main([*flags, "--only", "Hopper-v5/*"]) == 2
+    assert "matches no run of the grid" in capsys.readouterr().err

@@ -134,6 +134,10 @@ class SweepArgs:
     """Keep the results here too: each run's config.json and metrics.csv are copied to
     RESULTS/<its path under OUT> as soon as it finishes, and a run whose copy there is
     finished counts as done (the results tree in git says what is done)."""
+    only: list[str] = field(default_factory=list)
+    """Train only the runs whose path under OUT matches one of these glob patterns (e.g.
+    '*/sac/*', 'Hopper-v5-sparse0.9/*/seed0'); the others are listed as 'skip' and left as
+    they are (empty: every run)."""
     dry_run: bool = False
     """List the runs and their state without training."""
 
@@ -363,12 +367,18 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     configs = expand(args)
     kept = {str(c.out): str(_kept_dir(args, c)) for c in configs} if args.results else {}
     states = [run_state(c, Path(kept[str(c.out)]) if kept else None) for c in configs]
-    for config, state in zip(configs, states, strict=True):
-        print(f"{state:8s} {config.out}")
+    chosen = [selected(args, c) for c in configs]
+    if args.only and not any(chosen):
+        raise ConfigError(f"--only {' '.join(args.only)} matches no run of the grid (paths "
+                          f"under OUT look like {_grid_path(args, configs[0])})")  # fmt: skip
+    for config, state, keep in zip(configs, states, chosen, strict=True):
+        print(f"{state if keep else 'skip':8s} {config.out}")
     if args.seeds_per_process < 1:
         raise ConfigError(f"seeds_per_process must be >= 1, got {args.seeds_per_process}")
-    todo = [to_json_dict(c) for c in _pack(configs, states, args.seeds_per_process)]
-    runs = sum(1 for s in states if s != "done")
+    picked = [(c, s) for c, s, keep in zip(configs, states, chosen, strict=True) if keep]
+    todo = [to_json_dict(c) for c in _pack([c for c, _ in picked], [s for _, s in picked],
+                                            args.seeds_per_process)]  # fmt: skip
+    runs = sum(1 for _, s in picked if s != "done")
     print(f"{len(configs)} runs, {runs} to train in {len(todo)} processes ({args.backend} "
           "backend)")  # fmt: skip
     if args.dry_run or not todo:
@@ -393,6 +403,20 @@ def run_sweep(args: SweepArgs) -> list[Config]:
         bar.close()
     plot_sweep(configs, _variants(args), kept)
     return configs
+
+
+def _grid_path(args: SweepArgs, config: Config) -> str:
+    """``config``'s run directory relative to OUT, as ``--only`` matches it."""
+    assert config.out is not None
+    return Path(config.out).relative_to(args.out).as_posix()
+
+
+def selected(args: SweepArgs, config: Config) -> bool:
+    """Whether ``--only`` picks ``config``'s run (every run without patterns)."""
+    from fnmatch import fnmatchcase
+
+    path = _grid_path(args, config)
+    return not args.only or any(fnmatchcase(path, pattern) for pattern in args.only)
 
 
 def _kept_dir(args: SweepArgs, config: Config) -> Path:
