@@ -173,3 +173,17 @@ def test_evaluate_video_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str])
                  "--video-size", "64", "48"])  # fmt: skip
     assert code == 0 and gif.stat().st_size > 0
     assert f"wrote {gif}" in capsys.readouterr().out
+
+
+def test_evaluate_names_a_sparse_task_and_its_dense_return(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert (
+        main(["train", "--algo", "sac", *TINY, "--sparse-threshold", "-1.5", "--out", str(out)])
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "sac on Pendulum-v1, tau=-1.5: return" in printed and "(dense " in printed

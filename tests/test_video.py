@@ -259,3 +259,40 @@ def test_real_probe_finds_a_backend(unset_gl) -> None:
     except EnvError as exc:
         pytest.skip(f"no OpenGL backend for MuJoCo rendering: {exc}")
     assert backend in video.GL_BACKENDS and os.environ["MUJOCO_GL"] == backend
+
+
+def test_the_camera_follows_the_tracked_body(gl) -> None:
+    """Gymnasium's Hopper names its torso as the body to track but renders through a free
+    camera that ignores it; the recorder moves the look-at point with the torso, so a hopper
+    5 m down the track is still in the picture."""
+    import gymnasium as gym
+    import mujoco
+
+    from idsrl.video import follow_tracked_body
+
+    env = gym.make("Hopper-v5", render_mode="rgb_array", width=64, height=64)
+    try:
+        env.reset(seed=0)
+        assert not follow_tracked_body(env)  # no viewer before the first render
+        still = env.render()
+        base = env.unwrapped
+        base.data.qpos[0] += 5.0  # the root slides 5 m forward
+        mujoco.mj_forward(base.model, base.data)
+        away = env.render()  # the free camera as Gymnasium leaves it: the hopper is gone
+        assert follow_tracked_body(env)
+        cam = base.mujoco_renderer.viewer.cam
+        body = base.mujoco_renderer.default_cam_config["trackbodyid"]
+        assert cam.lookat[0] == pytest.approx(base.data.subtree_com[body][0])
+        assert cam.lookat[2] == pytest.approx(1.15)  # the configured height is kept
+        followed = env.render()
+
+        # The hopper's pixels (orange-brown: red over green over blue) are in the followed
+        # frame as at the start, and gone from the unfollowed one.
+        def hopper_pixels(frame: np.ndarray) -> int:
+            r, g, b = (frame[..., k].astype(int) for k in range(3))
+            return int(((r > g + 25) & (g > b + 10)).sum())
+
+        assert hopper_pixels(still) > 20 and hopper_pixels(away) == 0
+        assert hopper_pixels(followed) > hopper_pixels(still) // 2
+    finally:
+        env.close()

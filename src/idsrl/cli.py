@@ -116,19 +116,31 @@ def _evaluate(cmd: EvaluateCommand) -> int:
         width, height = cmd.video_size
         res = record_video(agent, cmd.video, cmd.episodes, cmd.seed, width=width,
                            height=height)  # fmt: skip
+        dense = ""
+        if "dense_return_mean" in res:
+            dense = f" (dense {res['dense_return_mean']:.1f} ± {res['dense_return_std']:.1f})"
         print(
-            f"{agent.config.algo} on {agent.config.env}: return {res['return_mean']:.1f} ± "
-            f"{res['return_std']:.1f} over {cmd.episodes} episodes; wrote {cmd.video} "
+            f"{agent.config.algo} on {_task(agent.config)}: return {res['return_mean']:.1f} ± "
+            f"{res['return_std']:.1f}{dense} over {cmd.episodes} episodes; wrote {cmd.video} "
             f"({int(res['frames'])} frames at {res['fps']:g} fps)"
         )
         return 0
     res = agent.evaluate(cmd.episodes, cmd.seed)
     print(
-        f"{agent.config.algo} on {agent.config.env}: return {res['eval_return_mean']:.1f} ± "
+        f"{agent.config.algo} on {_task(agent.config)}: return {res['eval_return_mean']:.1f} ± "
         f"{res['eval_return_std']:.1f} (dense {res['eval_dense_return_mean']:.1f} ± "
         f"{res['eval_dense_return_std']:.1f}) over {cmd.episodes} episodes"
     )
     return 0
+
+
+def _task(config: Config) -> str:
+    """The task as the lines after evaluation name it: 'Hopper-v5', 'Hopper-v5, sparse 0.9'."""
+    if config.sparsity:
+        return f"{config.env}, sparse {config.sparsity:g}"
+    if config.sparse_threshold is not None:
+        return f"{config.env}, tau={config.sparse_threshold:g}"
+    return config.env
 
 
 def _flag_value(argv: Sequence[str], flag: str) -> str | None:

@@ -56,6 +56,7 @@ __all__ = [
     "MAX_GIF_FPS",
     "VIDEO_SUFFIXES",
     "check_video_path",
+    "follow_tracked_body",
     "record_video",
     "select_gl_backend",
 ]
@@ -426,6 +427,35 @@ class _FrameSink:
         return frame
 
 
+def follow_tracked_body(env: gym.Env[Any, Any]) -> bool:
+    """Point the offscreen camera of a Gymnasium MuJoCo env at the body it should track.
+
+    Gymnasium's locomotion envs name that body in their ``default_camera_config``
+    (``trackbodyid``: the torso of Hopper, Walker2d, HalfCheetah, Ant ...) but render
+    ``rgb_array`` frames through a free camera (Gymnasium 1.x sets ``mjCAMERA_FREE`` on every
+    render), and a free camera ignores ``trackbodyid``: its look-at point stays where the
+    config put it, so an agent that moves forward leaves the picture within a few seconds.
+    This moves the look-at point's x and y to the body's subtree centre of mass (what MuJoCo's
+    tracking camera follows); its height stays the configured one, so the picture does not
+    bounce with the body. Call it before each ``render()``; it acts once the viewer exists
+    (after the first render) and returns whether it moved the camera. Envs without such a
+    body (or rendering through a named camera) are left alone.
+    """
+    base = env.unwrapped
+    renderer = getattr(base, "mujoco_renderer", None)
+    config = getattr(renderer, "default_cam_config", None) or {}
+    body = config.get("trackbodyid")
+    viewer = getattr(renderer, "viewer", None)
+    if body is None or int(body) < 0 or viewer is None:
+        return False
+    if getattr(renderer, "camera_id", -1) not in (-1, None):
+        return False
+    com = np.asarray(base.data.subtree_com[int(body)])  # type: ignore[attr-defined]
+    viewer.cam.lookat[0] = float(com[0])
+    viewer.cam.lookat[1] = float(com[1])
+    return True
+
+
 class _Recorder(gym.Wrapper[Any, Any, Any, Any]):
     """Sends ``env.render()`` to ``sink`` after every reset and step."""
 
@@ -446,6 +476,7 @@ class _Recorder(gym.Wrapper[Any, Any, Any, Any]):
         return out
 
     def _record(self) -> None:
+        follow_tracked_body(self.env)
         try:
             rendered = self.env.render()
         except gym.error.DependencyNotInstalled as exc:
