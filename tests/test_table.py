@@ -256,3 +256,16 @@ def test_bad_input(grid: Path, tmp_path: Path) -> None:
     (broken / "config.json").write_text("{not json")
     with pytest.raises(ConfigError, match="is not an idsrl run config"):
         build_table(TableArgs(runs=[broken]))
+
+
+def test_string_fields_other_than_algo_env_dtype_say_which_field_they_are(tmp_path: Path) -> None:
+    for scale, value in (("none", 3.0), ("sigma", 4.0)):
+        write_run(tmp_path / scale, "ids", 0, {50_000: value}, ids_scale=scale,
+                  matmul_dtype="bfloat16")  # fmt: skip
+    table = build_table(
+        TableArgs(runs=[tmp_path], group_by=("algo", "matmul_dtype", "ids_scale"), auc=False)
+    )
+    assert table.splitlines()[2:4] == [
+        "| ids bfloat16 ids_scale=none | 3.0 ± 0.0 (n=1) |",
+        "| ids bfloat16 ids_scale=sigma | 4.0 ± 0.0 (n=1) |",
+    ]

@@ -86,10 +86,14 @@ def read_run(
     return label, env, steps, values
 
 
+#: Fields whose values name themselves in a group label ('ids', 'Hopper-v5', 'bfloat16').
+SELF_NAMING_FIELDS = ("algo", "env", "matmul_dtype")
+
+
 def _label_part(key: str, value: object) -> str:
-    """A word of a group label: a string value names itself ('bfloat16'), anything else
-    says which field it is ('ids_eta=10')."""
-    if isinstance(value, str):
+    """A word of a group label: the values of :data:`SELF_NAMING_FIELDS` name themselves
+    ('bfloat16'), any other says which field it is ('ids_eta=10', 'ids_scale=none')."""
+    if key in SELF_NAMING_FIELDS and isinstance(value, str):
         return value
     if isinstance(value, float) and value.is_integer():
         value = int(value)
