@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import textwrap
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,6 +91,10 @@ def read_run(
 SELF_NAMING_FIELDS = ("algo", "env", "matmul_dtype")
 
 
+#: Labels longer than this put the single-panel legend below the axes instead of on them.
+LEGEND_INSIDE_CHARS = 32
+
+
 def _label_part(key: str, value: object) -> str:
     """A word of a group label: the values of :data:`SELF_NAMING_FIELDS` name themselves
     ('bfloat16'), any other says which field it is ('ids_eta=10', 'ids_scale=none')."""
@@ -162,13 +167,17 @@ def plot_curves(args: PlotArgs) -> list[Curve]:
         for c in curves:
             _draw(ax, c, None)
         envs = sorted({env for _, env, _, _ in loaded})
-        ax.set_title(args.title or ", ".join(envs))
+        ax.set_title(textwrap.fill(args.title or ", ".join(envs), 60, break_on_hyphens=False))
         ax.set_xlabel("environment steps")
         ax.set_ylabel(args.metric)
-        ax.legend()
+        if max((len(c.label) for c in curves), default=0) > LEGEND_INSIDE_CHARS:
+            # long labels (several group-by fields) would cover the curves: below the axes
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
+        else:
+            ax.legend()
         fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=120)
+    fig.savefig(args.out, dpi=120, bbox_inches="tight")  # nothing outside the axes is cut
     plt.close(fig)
     for c in curves:
         last = c.mean[-1] if len(c.mean) else math.nan
