@@ -151,9 +151,11 @@ class Config:
     explore: Literal["ids", "ucb", "sample"] | None = None
     """Behaviour rule: 'ids' (eqs. 3-6), 'ucb' (SUNRISE) or 'sample' (a member's policy)."""
     candidates_per_actor: int = 1
-    """k: actions each actor proposes per step (K = k*N candidates)."""
+    """k: actions each actor proposes per step (K = k*N candidates). 1: k = 4 did worse on
+    sparse Hopper-v5 at eta 10 (docs/results/sensitivity/)."""
     ids_lambda: float = 0.1
-    """lambda of the regret surrogate (eq. 4)."""
+    """lambda of the regret surrogate (eq. 4). 0.1: lambda = 1 made the rule conservative and
+    did worse on sparse Hopper-v5 at eta 10 (2 seeds, docs/results/sensitivity/)."""
     ids_eta: float = 10.0
     """eta, the weight of the information gain in the score (eq. 6); 0 is conservative. 10:
     the best of {0, 1, 10, 100} on sparse Hopper-v5 at 50K steps, and no worse than 1 on
@@ -161,7 +163,8 @@ class Config:
     ids_scale: Literal["none", "sigma"] = "none"
     """'none': eq. 6 as in the paper, Delta^2 - eta*log(1+var), in Q units. 'sigma': eq. 6 of
     Q/s, (Delta/s)^2 - eta*log(1+var/s^2), with s a running mean of the candidates' sigma
-    (scale-free: lambda and eta mean the same at every return scale; README)."""
+    (scale-free: lambda and eta mean the same at every return scale; README). 'none': 'sigma'
+    did worse at eta 10 on sparse Hopper-v5 (docs/results/sensitivity/)."""
     ids_scale_horizon: int = 1000
     """H of --ids-scale sigma: s is the mean of the first H IDS steps' mean candidate sigma,
     then an exponential moving average with rate 1/H."""
