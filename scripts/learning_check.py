@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import statistics
 from pathlib import Path
 
@@ -47,6 +48,7 @@ def main() -> None:
     parser.add_argument("--b", nargs="+", type=Path, required=True, help="run dirs of group B")
     parser.add_argument("--labels", nargs=2, default=["A", "B"])
     parser.add_argument("--plot", type=Path, help="also write the two curves (idsrl plot)")
+    parser.add_argument("--title", help="the plot's title (default: 'A vs B' from --labels)")
     args = parser.parse_args()
     la, lb = args.labels
     tables = {run: read_rows(run) for run in [*args.a, *args.b]}
@@ -67,6 +69,9 @@ def main() -> None:
     verdict = []
     for key in a[0]:
         xa, xb = [s[key] for s in a], [s[key] for s in b]
+        if any(math.isnan(x) for x in (*xa, *xb)):  # e.g. Q statistics of an SB3 run
+            print(f"| {key} | not logged by every run | | | | |")
+            continue
         diff, low, high = bootstrap_mean_difference(xa, xb)
         ma, mb = statistics.fmean(xa), statistics.fmean(xb)
         sa = statistics.stdev(xa) if len(xa) > 1 else 0.0
@@ -84,7 +89,7 @@ def main() -> None:
 
         plot_curves(PlotArgs(runs=[*args.a, *args.b], out=args.plot,
                              group_by=("algo", "matmul_dtype"),
-                             title="IDS Hopper-v5: float32 vs bfloat16"))  # fmt: skip
+                             title=args.title or f"{la} vs {lb}"))  # fmt: skip
 
 
 if __name__ == "__main__":
