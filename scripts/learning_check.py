@@ -82,7 +82,8 @@ def main() -> None:
         if "return" in key:
             verdict.append(low <= 0 <= high and ratio >= 0.9)
     print()
-    print(f"rule (interval includes 0 and {lb} >= 90% of {la}, both return statistics): "
+    print(f"replacement rule ({lb} may replace {la}: interval includes 0 and {lb} >= 90% of {la}, "
+          "both return statistics): "
           + ("PASSES" if all(verdict) else "FAILS"))  # fmt: skip
     if args.plot is not None:
         from idsrl.plot import PlotArgs, plot_curves
