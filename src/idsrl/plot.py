@@ -197,6 +197,15 @@ def _draw(ax: Any, curve: Curve, color: Any) -> None:
     ax.grid(alpha=0.3)
 
 
+def grid_legend_label(label: str, curves: list[Curve]) -> str:
+    """A group's entry in the grid's one legend, with its runs per panel: 'ids (3 runs)', or
+    'ids (1-3 runs per panel)' when panels hold different numbers of its runs."""
+    counts = sorted({c.runs for c in curves if c.label == label})
+    if len(counts) == 1:
+        return f"{label} ({counts[0]} run{'s' * (counts[0] > 1)})"
+    return f"{label} ({counts[0]}-{counts[-1]} runs per panel)"
+
+
 def _plot_grid(
     plt: Any,
     args: PlotArgs,
@@ -231,7 +240,8 @@ def _plot_grid(
                 ax.set_xlabel("environment steps")
             if col == 0:
                 ax.set_ylabel(args.metric)
-    handles = [plt.Line2D([], [], color=colors[label], label=label) for label in labels]
+    handles = [plt.Line2D([], [], color=colors[label], label=grid_legend_label(label, curves))
+               for label in labels]  # fmt: skip
     fig.legend(handles=handles, loc="lower center", ncol=min(len(labels), 6), frameon=False)
     if args.title:
         fig.suptitle(args.title)
