@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -75,15 +74,9 @@ def test_runs_of_several_tasks_get_the_figure_1_grid(tmp_path: Path) -> None:
                   if line.get_label().startswith("ids")}  # fmt: skip
     assert len(ids_colors) == 1
     # The one legend says how many runs each curve averages: ids has 2 dense and 1 sparse.
-    legend = [text.get_text() for text in saved_fig_legend(axes)]
-    assert legend == ["sac (1 run)", "ids (1-2 runs per panel)"]  # in the order runs came
-
-
-def saved_fig_legend(axes: Any) -> list[Any]:
-    """The texts of the figure-level legend of the figure the axes belong to."""
-    fig = axes[0][0].figure
-    (legend,) = fig.legends
-    return list(legend.get_texts())
+    (legend,) = axes[0][0].figure.legends
+    texts = [text.get_text() for text in legend.get_texts()]
+    assert texts == ["sac (1 run)", "ids (1-2 runs per panel)"]  # in the order runs came
 
 
 def test_one_task_keeps_one_panel_and_single_forces_it(tmp_path: Path) -> None:

@@ -187,10 +187,15 @@ def plot_curves(args: PlotArgs) -> list[Curve]:
     return curves
 
 
+def _runs(n: int) -> str:
+    """'1 run', '3 runs'."""
+    return f"{n} run{'s' * (n > 1)}"
+
+
 def _draw(ax: Any, curve: Curve, color: Any) -> None:
     """One group's mean line and, over several runs, its ±1 std band."""
-    runs = f"{curve.runs} run{'s' * (curve.runs > 1)}"
-    (line,) = ax.plot(curve.steps, curve.mean, label=f"{curve.label} ({runs})", color=color)
+    (line,) = ax.plot(curve.steps, curve.mean, label=f"{curve.label} ({_runs(curve.runs)})",
+                      color=color)  # fmt: skip
     if curve.runs > 1:
         ax.fill_between(curve.steps, curve.mean - curve.std, curve.mean + curve.std,
                         alpha=0.25, color=line.get_color())  # fmt: skip
@@ -202,7 +207,7 @@ def grid_legend_label(label: str, curves: list[Curve]) -> str:
     'ids (1-3 runs per panel)' when panels hold different numbers of its runs."""
     counts = sorted({c.runs for c in curves if c.label == label})
     if len(counts) == 1:
-        return f"{label} ({counts[0]} run{'s' * (counts[0] > 1)})"
+        return f"{label} ({_runs(counts[0])})"
     return f"{label} ({counts[0]}-{counts[-1]} runs per panel)"
 
 
