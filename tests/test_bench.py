@@ -191,9 +191,10 @@ def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) 
     cpu = torch.device("cpu")
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
-    monkeypatch.setattr("os.getloadavg", lambda: (3.6, 3.0, 2.0))
-    with pytest.warns(SharedCPUWarning, match="--threads 1"):
-        warn_if_cpu_shared(config, cpu)
+    for load in (3.6, 1.0):  # 1.0: one other busy process leaves one core for two threads
+        monkeypatch.setattr("os.getloadavg", lambda load=load: (load, 3.0, 2.0))
+        with pytest.warns(SharedCPUWarning, match="--threads 1"):
+            warn_if_cpu_shared(config, cpu)
     import warnings
 
     with warnings.catch_warnings():

@@ -132,15 +132,18 @@ def warn_if_cpu_shared(config: Config, device: torch.device) -> None:
 
     Several torch threads on cores that other processes also use wait at every parallel
     op's barrier for a descheduled thread: on the 2-core VM of docs/performance.md an IDS
-    run beside one other run went ~10x slower than alone. The 1-minute load average is read
-    before this run adds to it. The warning names the caller of the function that calls
-    this one (the caller of ``Trainer(...)``).
+    run beside one other run went ~10x slower than alone, and the quick start (2 threads)
+    beside one single-threaded run ~13x slower. So it warns when the threads do not fit on
+    the cores the others leave free: threads + load > cores + 0.5, with the 1-minute load
+    average read before this run adds to it (one other busy process on 2 cores reads ~1).
+    The warning names the caller of the function that calls this one (the caller of
+    ``Trainer(...)``).
     """
     if device.type != "cpu" or config.threads > 0 or not hasattr(os, "getloadavg"):
         return
     threads, cores = torch.get_num_threads(), os.cpu_count() or 1
     load = os.getloadavg()[0]
-    if threads > 1 and load > cores - 0.5:
+    if threads > 1 and threads + load > cores + 0.5:
         warnings.warn(
             f"the CPU is already busy (1-minute load {load:.1f} on {cores} cores) and torch "
             f"will use {threads} threads, which then wait on each other and can run many "
