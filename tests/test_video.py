@@ -253,6 +253,24 @@ def test_pyopengl_platform_of_the_process_limits_the_choice(no_gl_env) -> None:
         select_gl_backend()
 
 
+def test_pyopengl_4s_linux_platform_serves_egl_not_osmesa(no_gl_env) -> None:
+    # PyOpenGL >= 4 names one platform "linux" for EGL and GLX contexts: after an EGL render
+    # in this process EGL is still chosen (and probed), OSMesa is not.
+    no_gl_env.setattr(video, "_pyopengl_platform", lambda: "linux")
+    probed = []
+    no_gl_env.setattr(video, "_probe", lambda backend: probed.append(backend) or None)
+    assert select_gl_backend() == "egl" and probed == ["egl"]
+    assert select_gl_backend() == "egl"  # set now: respected without a probe
+    no_gl_env.setenv("MUJOCO_GL", "osmesa")
+    with pytest.raises(EnvError, match=r"linux platform.*fresh process with MUJOCO_GL=egl,"):
+        select_gl_backend()
+    no_gl_env.delenv("MUJOCO_GL")
+    no_gl_env.setattr(video, "_probe", lambda backend: probed.append(backend) or "no EGL here")
+    with pytest.raises(EnvError, match="MUJOCO_GL=osmesa: PyOpenGL in this process is set up"):
+        select_gl_backend()
+    assert probed == ["egl", "egl"]
+
+
 def test_real_probe_finds_a_backend(unset_gl) -> None:
     try:
         backend = select_gl_backend()

@@ -22,7 +22,8 @@ When ``MUJOCO_GL`` is read (mujoco 3.x/4.x, Gymnasium 1.x):
 * What is fixed for the process is PyOpenGL's platform: ``mujoco.egl`` / ``mujoco.osmesa`` set
   ``PYOPENGL_PLATFORM`` and PyOpenGL picks its platform once, at its first import. After one
   backend has rendered, the other cannot be loaded in the same process, and
-  :func:`select_gl_backend` says so instead of choosing it.
+  :func:`select_gl_backend` says so instead of choosing it. (PyOpenGL 3 has a platform per
+  backend; PyOpenGL 4 one ``linux`` platform for EGL and GLX, which still excludes OSMesa.)
 * dm_control (``dm_control/...`` ids, through shimmy) reads ``MUJOCO_GL`` when dm_control is
   first imported, so :func:`record_video` selects the backend before it builds such an env.
 """
@@ -114,16 +115,17 @@ def select_gl_backend() -> str:
                 f"({', '.join(_GYMNASIUM_BACKENDS)}); set one of those, or unset it to let "
                 f"idsrl probe {' and '.join(GL_BACKENDS)}"
             )
-        if chosen in GL_BACKENDS and fixed is not None and fixed != chosen:
+        if chosen in GL_BACKENDS and not _platform_serves(fixed, chosen):
             raise EnvError(
                 f"MUJOCO_GL={chosen} cannot load in this process: "
-                f"{_platform_note(fixed)}; run in a fresh process with MUJOCO_GL={fixed}, or "
-                f"set MUJOCO_GL={chosen} before anything imports OpenGL"
+                f"{_platform_note(fixed)}; run in a fresh process with "
+                f"MUJOCO_GL={_backend_of(fixed)}, or set MUJOCO_GL={chosen} before anything "
+                "imports OpenGL"
             )
         return chosen
     failures = []
     for backend in GL_BACKENDS:
-        reason = _platform_note(fixed) if fixed not in (None, backend) else _probe(backend)
+        reason = _probe(backend) if _platform_serves(fixed, backend) else _platform_note(fixed)
         if reason is None:
             os.environ["MUJOCO_GL"] = backend
             return backend
@@ -135,14 +137,36 @@ def select_gl_backend() -> str:
 
 
 def _pyopengl_platform() -> str | None:
-    """PyOpenGL's platform (``egl``, ``osmesa``, ``glx``, ...) if it is already fixed for this
-    process: chosen by its import, or about to be chosen from ``PYOPENGL_PLATFORM``."""
+    """PyOpenGL's platform (``egl``, ``osmesa``, ``glx``; ``linux`` in PyOpenGL 4) if it is
+    fixed for this process: chosen by its import, or about to be chosen from
+    ``PYOPENGL_PLATFORM``."""
     platform_module = sys.modules.get("OpenGL.platform")
     platform = getattr(platform_module, "PLATFORM", None)
     if platform is not None:
         return type(platform).__name__.removesuffix("Platform").lower()
     value = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower()
     return value or None
+
+
+_LINUX_PLATFORM_BACKENDS = ("egl", "glfw")
+"""The backends PyOpenGL >= 4's ``linux`` platform serves: one class for GLX and EGL contexts,
+chosen at run time, which the ``egl``, ``glx`` and ``linux`` platform keys all select."""
+
+
+def _platform_serves(platform: str | None, backend: str) -> bool:
+    """Whether MuJoCo's ``backend`` can load beside PyOpenGL's ``platform`` of this process.
+
+    ``None`` (no platform chosen yet) allows every backend. PyOpenGL 3 has one platform per
+    backend (``egl``, ``osmesa``, ``glx``); PyOpenGL 4 has one ``linux`` platform for EGL and
+    GLX contexts alike, so after an EGL render it reads ``linux`` and EGL still works."""
+    if platform is None or platform == backend:
+        return True
+    return platform == "linux" and backend in _LINUX_PLATFORM_BACKENDS
+
+
+def _backend_of(platform: str | None) -> str:
+    """The MUJOCO_GL value that works with PyOpenGL's ``platform`` (for error messages)."""
+    return "egl" if platform == "linux" else str(platform)
 
 
 def _platform_note(platform: str | None) -> str:
