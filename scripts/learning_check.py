@@ -1,5 +1,6 @@
 """Compare two groups of runs (e.g. float32 against bfloat16): final return, mean over evaluations,
-Q statistics, and the bootstrap interval of each difference. Prints Markdown.
+mean over the last 20% of steps, Q statistics, and the bootstrap interval of each difference.
+Prints Markdown.
 
     python scripts/learning_check.py --a docs/results/bf16/fp32-s* --b docs/results/bf16/bf16-s* \
         --labels float32 bfloat16 --plot docs/results/bf16/curves.png
@@ -18,6 +19,14 @@ from pathlib import Path
 
 from idsrl.stats import bootstrap_mean_difference
 
+RULE_STATISTICS = ("final return", "mean return over evaluations")
+"""The two statistics the replacement rule reads (issue 11's learning check)."""
+
+LATE_FROM = 0.8
+LATE = "mean return, last 20% of steps"
+"""Mean of the evaluations at steps >= 80% of the run's last (80K-100K of 100K: five): less
+noisy than the single final evaluation, which moves by ~1000 between evaluations on Hopper."""
+
 
 def read_rows(run: Path) -> list[dict[str, float]]:
     with open(run / "metrics.csv") as handle:
@@ -34,6 +43,9 @@ def summary(rows: list[dict[str, float]]) -> dict[str, float]:
         "steps": rows[-1]["step"],
         "final return": rows[-1]["eval_return_mean"],
         "mean return over evaluations": statistics.fmean(r["eval_return_mean"] for r in rows),
+        LATE: statistics.fmean(
+            r["eval_return_mean"] for r in rows if r["step"] >= LATE_FROM * rows[-1]["step"]
+        ),
         "final q_mean": rows[-1]["q_mean"],
         "final q_std": rows[-1]["q_std"],
         "mean q_mean": statistics.fmean(r["q_mean"] for r in trained),
@@ -79,7 +91,7 @@ def main() -> None:
         ratio = mb / ma if ma else float("nan")
         print(f"| {key} | {ma:.1f} ± {sa:.1f} | {mb:.1f} ± {sb:.1f} | {diff:+.1f} "
               f"| [{low:+.1f}, {high:+.1f}] | {ratio:.3f} |")  # fmt: skip
-        if "return" in key:
+        if key in RULE_STATISTICS:
             verdict.append(low <= 0 <= high and ratio >= 0.9)
     print()
     print(f"replacement rule ({lb} may replace {la}: interval includes 0 and {lb} >= 90% of {la}, "
