@@ -287,3 +287,54 @@ def test_only_trains_the_runs_its_patterns_pick(
     # A pattern that picks nothing is a clear error, not a silent no-op.
     assert main([*flags, "--only", "Hopper-v5/*"]) == 2
     assert "matches no run of the grid" in capsys.readouterr().err
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, exited but not yet reaped, does not count)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "\nState:\tZ" not in status
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_sigterm_to_a_sweep_stops_its_workers_with_a_checkpoint(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "runs"
+    run = out / "Pendulum-v1" / "sac" / "seed0"
+    overrides = OVERRIDES.replace('"eval_every": 40', '"eval_every": 1000000')
+    command = [sys.executable, "-c", "import sys; from idsrl.cli import main; sys.exit(main())",
+               "sweep", "--out", str(out), "--envs", "Pendulum-v1", "--algos", "sac", "--seeds",
+               "0", "--steps", "1000000", "--workers", "1", "--threads-per-run", "1",
+               "--overrides", overrides]  # fmt: skip
+    sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (run / "config.json").is_file():
+            assert sweep.poll() is None, sweep.communicate()
+            assert time.monotonic() < deadline, "the sweep's run never started"
+            time.sleep(0.2)
+        time.sleep(3)  # well into the training loop (a tiny SAC on Pendulum)
+        children_file = Path(f"/proc/{sweep.pid}/task/{sweep.pid}/children")
+        workers = [int(pid) for pid in children_file.read_text().split()]
+        assert workers, "the sweep has no worker process"
+        sweep.send_signal(signal.SIGTERM)
+        _, err = sweep.communicate(timeout=120)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+    assert sweep.returncode == 143, err
+    assert "sweep stopped by SIGTERM" in err
+    deadline = time.monotonic() + 30
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in workers), "a worker outlived the sweep"
+    from idsrl.checkpoint import list_checkpoints
+
+    assert list_checkpoints(run), "the stopped run wrote no checkpoint to resume from"

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+from typing import Any
+
 
 class IdsrlError(Exception):
     """Base class of every error idsrl raises on purpose."""
@@ -38,3 +41,10 @@ class TrainingInterrupted(IdsrlError):
     @property
     def exit_code(self) -> int:
         return 128 + self.signum
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Picklable (a process pool returns it from a worker): the fields are keyword-only.
+        rebuild = functools.partial(
+            TrainingInterrupted, signum=self.signum, step=self.step, checkpoint=self.checkpoint
+        )
+        return (rebuild, (str(self),))

@@ -24,17 +24,20 @@ cut off part-way leaves every cell with fewer seeds rather than some cells with 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable
+import signal
+import threading
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from idsrl.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
-from idsrl.errors import ConfigError
+from idsrl.errors import ConfigError, TrainingInterrupted
 
 #: Evaluation schedule of the studies' 50K-step runs (no TensorBoard: only metrics.csv and
 #: config.json are kept).
@@ -328,10 +331,41 @@ def _run_pool(
         pending: set[Future[dict[str, Any]]] = {
             pool.submit(run_one, j, threads, keep) for j in jobs
         }
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                report(future.result())
+        with _sigterm_to_workers():
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    report(future.result())
+
+
+@contextlib.contextmanager
+def _sigterm_to_workers() -> Iterator[None]:
+    """While entered, SIGTERM to the sweep is passed on to its worker processes, and the sweep
+    stops once they have exited (the pool's shutdown waits for them).
+
+    A training worker then finishes its step, checkpoints and stops, as on Ctrl-C (which the
+    terminal sends to the workers itself). Without this, a sweep killed by SIGTERM (``kill``,
+    ``timeout``, a batch scheduler) left its workers training as orphans, and the next sweep
+    would train the same run directories beside them."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        for child in multiprocessing.active_children():
+            child.terminate()  # SIGTERM
+        signal.signal(signum, previous)  # a second SIGTERM stops the sweep at once
+        raise TrainingInterrupted(
+            "sweep stopped by SIGTERM: its runs in progress checkpointed and stopped; run the "
+            "same sweep command again to resume them",
+            signum=signum, step=0,
+        )  # fmt: skip
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_ray(
