@@ -191,6 +191,7 @@ def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) 
     cpu = torch.device("cpu")
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    monkeypatch.setattr("idsrl.resources.runnable_others", lambda: 1)
     for load in (3.6, 1.0):  # 1.0: one other busy process leaves one core for two threads
         monkeypatch.setattr("os.getloadavg", lambda load=load: (load, 3.0, 2.0))
         with pytest.warns(SharedCPUWarning, match="--threads 1"):
@@ -202,6 +203,24 @@ def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) 
         warn_if_cpu_shared(dataclasses.replace(config, threads=1), cpu)  # asked for threads
         monkeypatch.setattr("os.getloadavg", lambda: (0.4, 0.5, 0.5))
         warn_if_cpu_shared(config, cpu)  # a quiet machine
+        # a load average left behind by work that has ended (pip, say): nothing runs now
+        monkeypatch.setattr("os.getloadavg", lambda: (1.0, 0.5, 0.5))
+        monkeypatch.setattr("idsrl.resources.runnable_others", lambda: 0)
+        warn_if_cpu_shared(config, cpu)
+    monkeypatch.setattr("idsrl.resources.runnable_others", lambda: None)  # not Linux
+    with pytest.warns(SharedCPUWarning):
+        warn_if_cpu_shared(config, cpu)
+
+
+def test_runnable_others_reads_the_fourth_field_of_proc_loadavg(tmp_path: Path) -> None:
+    from idsrl.resources import runnable_others
+
+    loadavg = tmp_path / "loadavg"
+    loadavg.write_text("0.71 1.02 1.40 3/118 12630\n")
+    assert runnable_others(str(loadavg)) == 2  # the reader itself is one of the 3
+    loadavg.write_text("0.71 1.02\n")
+    assert runnable_others(str(loadavg)) is None
+    assert runnable_others(str(tmp_path / "missing")) is None
 
 
 def test_bench_alternates_precisions_and_prints_their_ratio(

@@ -123,6 +123,20 @@ def check_memory(config: Config, obs_dim: int, act_dim: int, device: torch.devic
         )
 
 
+def runnable_others(path: str = "/proc/loadavg") -> int | None:
+    """Threads other than the caller that are runnable now, or None where unknown.
+
+    The fourth field of Linux's ``/proc/loadavg`` is ``runnable/total`` scheduling
+    entities at the moment of reading; the reading thread is one of the runnable ones.
+    """
+    try:
+        with open(path) as f:
+            runnable = int(f.read().split()[3].split("/")[0])
+    except (OSError, IndexError, ValueError):
+        return None
+    return max(runnable - 1, 0)
+
+
 class SharedCPUWarning(RuntimeWarning):
     """Other processes keep the CPU busy while torch would use several threads."""
 
@@ -136,6 +150,9 @@ def warn_if_cpu_shared(config: Config, device: torch.device) -> None:
     beside one single-threaded run ~13x slower. So it warns when the threads do not fit on
     the cores the others leave free: threads + load > cores + 0.5, with the 1-minute load
     average read before this run adds to it (one other busy process on 2 cores reads ~1).
+    The load average lags by minutes (pip leaves ~0.7 behind on an idle machine), so where
+    ``/proc/loadavg`` says how many threads are runnable right now it also asks that those
+    other than this one plus the threads exceed the cores (:func:`runnable_others`).
     The warning names the caller of the function that calls this one (the caller of
     ``Trainer(...)``).
     """
@@ -143,7 +160,9 @@ def warn_if_cpu_shared(config: Config, device: torch.device) -> None:
         return
     threads, cores = torch.get_num_threads(), os.cpu_count() or 1
     load = os.getloadavg()[0]
-    if threads > 1 and threads + load > cores + 0.5:
+    others = runnable_others()
+    busy_now = others is None or others + threads > cores
+    if threads > 1 and threads + load > cores + 0.5 and busy_now:
         warnings.warn(
             f"the CPU is already busy (1-minute load {load:.1f} on {cores} cores) and torch "
             f"will use {threads} threads, which then wait on each other and can run many "
