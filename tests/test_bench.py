@@ -13,7 +13,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from idsrl import acting
-from idsrl.bench import BenchArgs, run_bench
+from idsrl.bench import BenchArgs, matmul_free_ceiling, run_bench, seed_cost_fit, step_split
 from idsrl.buffer import Batch
 from idsrl.config import ALGOS, Config, resolve
 from idsrl.flops import (
@@ -96,8 +96,13 @@ def test_bench_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     assert sorted(results) == sorted(ALGOS)
     for row in results.values():
         for key in ("steps_per_s", "flops_per_step", "achieved_gflops", "matmul_gflops",
-                    "fraction_of_matmul", "utd"):  # fmt: skip
+                    "fraction_of_matmul", "utd", "matmul_s_per_step"):  # fmt: skip
             assert row[key] > 0, (row["algo"], key)
+        step = 1.0 / row["steps_per_s"]
+        assert row["matmul_s_per_step"] + row["other_s_per_step"] == pytest.approx(step)
+        assert row["matmul_s_per_step"] == pytest.approx(
+            row["flops_per_step"] / (row["matmul_gflops"] * 1e9)
+        )
 
 
 def test_bench_subcommand(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -255,3 +260,32 @@ def test_bench_seeds_times_a_batched_process_against_lone_runs(
     (row,) = json.loads(out.read_text())["seeds"]
     assert row["algo"] == "ids" and row["seeds"] == 3 and len(row["round_ratios"]) == 2
     assert row["batched_steps_per_s"] > 0 and row["lone_steps_per_s"] > 0 and row["ratio"] > 0
+    # the fitted line passes through the lone step (1 seed) and the batched one (3 seeds)
+    assert row["shared_s"] + row["per_seed_s"] == pytest.approx(row["lone_step_s"])
+    assert row["shared_s"] + 3 * row["per_seed_s"] == pytest.approx(row["batched_step_s"])
+
+
+def test_step_split_is_the_counted_flops_at_the_probe_rate_and_the_rest() -> None:
+    # 3.1 GFLOP at 250 GFLOP/s: 12.4 ms of matmuls in a 23.8 ms step, 11.4 ms of the rest.
+    matmul, other = step_split(0.0238, 3.1e9, 250e9)
+    assert matmul == pytest.approx(0.0124) and other == pytest.approx(0.0114)
+
+
+def test_the_matmul_free_ceiling_is_the_slow_step_over_the_fast_steps_rest() -> None:
+    # float32 step 23.8 ms; the bfloat16 step keeps 11.1 ms outside its products: with free
+    # products it takes 11.1 ms, so the ratio never exceeds 23.8 / 11.1 = 2.144.
+    assert matmul_free_ceiling(0.0238, 0.0111) == pytest.approx(2.1441, abs=1e-4)
+    assert matmul_free_ceiling(0.0238, 0.0) == math.inf
+
+
+def test_seed_cost_fit_by_hand() -> None:
+    from idsrl.errors import ConfigError
+
+    # lone step 16.7 ms, 4 seeds batched 56.5 ms: per seed (56.5 - 16.7) / 3 = 13.267 ms,
+    # shared 16.7 - 13.267 = 3.433 ms; ceiling 16.7 / 13.267 = 1.259x.
+    shared, per_seed = seed_cost_fit(0.0167, 0.0565, 4)
+    assert per_seed == pytest.approx(0.013267, abs=1e-6)
+    assert shared == pytest.approx(0.003433, abs=1e-6)
+    assert 0.0167 / per_seed == pytest.approx(1.2588, abs=1e-4)
+    with pytest.raises(ConfigError, match="at least 2 seeds"):
+        seed_cost_fit(0.0167, 0.0167, 1)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import statistics
 import time
 from collections.abc import Sequence
@@ -224,6 +225,7 @@ class AlgoTimer:
         rate = self.probe.rate
         steps_per_s = steps / self.elapsed
         achieved = flops * steps_per_s
+        matmul_s, other_s = step_split(1.0 / steps_per_s, flops, rate)
         return {
             "algo": self.algo,
             "matmul_dtype": self.matmul_dtype,
@@ -240,7 +242,38 @@ class AlgoTimer:
             "fraction_of_matmul": achieved / rate,
             "env_and_acting_s_per_step": self.env_time / steps,
             "update_s_per_step": self.update_time / steps,
+            "matmul_s_per_step": matmul_s,
+            "other_s_per_step": other_s,
         }
+
+
+def step_split(step_s: float, flops: float, rate: float) -> tuple[float, float]:
+    """``(matmul, other)`` seconds of one env step of ``step_s`` seconds: its counted matmul
+    ``flops`` at the measured matmul ``rate`` (FLOP/s), and the rest of the wall time (env,
+    acting, elementwise work, optimizer, Python). The split says how far faster matmuls can
+    go: a step never takes less than ``other`` however fast the products run."""
+    matmul = flops / rate
+    return matmul, step_s - matmul
+
+
+def matmul_free_ceiling(slow_step_s: float, fast_other_s: float) -> float:
+    """The most ``slow_step_s / fast_step_s`` can be when the faster precision's step keeps
+    its non-matmul time ``fast_other_s`` (:func:`step_split`) and its products cost nothing:
+    ``slow_step_s / fast_other_s``."""
+    if fast_other_s <= 0:
+        return math.inf
+    return slow_step_s / fast_other_s
+
+
+def seed_cost_fit(lone_step_s: float, batched_step_s: float, seeds: int) -> tuple[float, float]:
+    """``(shared, per_seed)`` seconds of a batched step of ``seeds`` seeds, from the straight
+    line ``t(S) = shared + per_seed * S`` through a lone run's step (``S = 1``) and the batched
+    one's (``S = seeds``). Batching can only save ``shared`` per added seed: with ``per_seed``
+    unchanged, no number of seeds beats ``lone_step_s / per_seed`` times the lone runs."""
+    if seeds < 2:
+        raise ConfigError(f"a seed-cost fit needs at least 2 seeds, got {seeds}")
+    per_seed = (batched_step_s - lone_step_s) / (seeds - 1)
+    return lone_step_s - per_seed, per_seed
 
 
 def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
@@ -340,11 +373,17 @@ def bench_seeds(args: BenchArgs, algo: Algo, matmul_dtype: str) -> dict[str, Any
         batched_rates.append(rate)
         lone_rates.append(lone_rate)
     batched.trainer.close()
+    lone_step = sum(t.elapsed for t in lone) / sum(t.steps for t in lone)
+    batched_step = batched.elapsed / batched.steps
+    shared, per_seed = seed_cost_fit(lone_step, batched_step, args.seeds)
     return {
         "algo": algo, "matmul_dtype": batched.trainer.config.matmul_dtype, "seeds": args.seeds,
         "batched_steps_per_s": statistics.median(batched_rates),
         "lone_steps_per_s": statistics.median(lone_rates),
         "ratio": statistics.median(ratios), "round_ratios": ratios,
+        "lone_step_s": lone_step, "batched_step_s": batched_step, "shared_s": shared,
+        "per_seed_s": per_seed,
+        "ratio_ceiling": math.inf if per_seed <= 0 else lone_step / per_seed,
     }  # fmt: skip
 
 
@@ -352,7 +391,8 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """The printed table: one line per algorithm."""
     head = (
         f"{'algo':<10} {'dtype':<8} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} {'GFLOP/s':>8} "
-        f"{'matmul GFLOP/s':>14} {'fraction':>8} {'env+act ms':>10} {'update ms':>9}"
+        f"{'matmul GFLOP/s':>14} {'fraction':>8} {'env+act ms':>10} {'update ms':>9} "
+        f"{'matmul ms':>9} {'other ms':>8}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -363,7 +403,8 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
             f"{r['algo']:<10} {r['matmul_dtype']:<8} {r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
             f"{r['flops_per_step'] / 1e9:>10.3f} {r['achieved_gflops']:>8.1f} "
             f"{r['matmul_gflops']:>14.1f} {r['fraction_of_matmul']:>8.1%} "
-            f"{r['env_and_acting_s_per_step'] * 1e3:>10.2f} {r['update_s_per_step'] * 1e3:>9.1f}"
+            f"{r['env_and_acting_s_per_step'] * 1e3:>10.2f} {r['update_s_per_step'] * 1e3:>9.1f} "
+            f"{r['matmul_s_per_step'] * 1e3:>9.1f} {r['other_s_per_step'] * 1e3:>8.1f}"
         )
     return "\n".join(lines)
 
@@ -414,6 +455,16 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
                 f"{r['ratio_to_first']:.2f} (median of {len(q)} alternating rounds of "
                 f"{args.steps} steps; min {min(q):.2f}, max {max(q):.2f})"
             )
+            first = next(f for f in rows if f["algo"] == r["algo"])
+            ceiling = matmul_free_ceiling(1.0 / first["steps_per_s"], r["other_s_per_step"])
+            print(
+                f"  {r['algo']} {r['matmul_dtype']}: matmuls at the probe rate "
+                f"{r['matmul_s_per_step'] * 1e3:.1f} ms of a {1e3 / r['steps_per_s']:.1f} ms step "
+                f"({first['matmul_dtype']}: {first['matmul_s_per_step'] * 1e3:.1f} of "
+                f"{1e3 / first['steps_per_s']:.1f}); with its other "
+                f"{r['other_s_per_step'] * 1e3:.1f} ms, even free products stay below "
+                f"{ceiling:.2f}x"
+            )
     if peer is not None and "idsrl_sac_ratio" in peer:
         q = peer["round_ratios"]
         print(
@@ -434,6 +485,12 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
                     f"{r['batched_steps_per_s']:.1f} env-steps/s in all, {args.seeds} lone runs "
                     f"{r['lone_steps_per_s']:.1f}: {r['ratio']:.2f}x (median of {len(q)} "
                     f"alternating rounds; min {min(q):.2f}, max {max(q):.2f})"
+                )
+                print(
+                    f"  per step: a lone run {r['lone_step_s'] * 1e3:.1f} ms, the batched "
+                    f"process {r['batched_step_s'] * 1e3:.1f} ms: {r['shared_s'] * 1e3:.1f} ms "
+                    f"shared + {r['per_seed_s'] * 1e3:.1f} ms per seed, so no number of seeds "
+                    f"in one process exceeds {r['ratio_ceiling']:.2f}x"
                 )
     if args.json is not None:
         atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
