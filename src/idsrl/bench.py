@@ -100,7 +100,9 @@ def measure_matmul_rate(
 
 @dataclass
 class BenchArgs:
-    """Benchmark the training loop of every algorithm (SPEC §7)."""
+    """Benchmark the training loop of every algorithm (SPEC §7): env-steps/s, FLOPs per
+    step, the matmul rate in the same process, and each step split into its products at
+    that rate ('matmul ms') and the rest ('other ms')."""
 
     algos: tuple[Algo, ...] = ("ids", "ids-fixed", "sac", "redq", "sunrise")
     """Algorithms to benchmark, in order (ids ids-fixed sac redq sunrise)."""
@@ -138,7 +140,9 @@ class BenchArgs:
     """With K > 1, also time one process of K seeds (idsrl train --seeds, one batched
     learner) against K lone runs of those seeds, in alternating rounds, per algorithm and
     precision: the ratio is the K lone runs' time for a block of steps each, one after
-    another, over the batched process's time for the same env steps."""
+    another, over the batched process's time for the same env steps. It also prints the
+    straight-line fit of a step's cost, shared + per_seed x seeds, and the ceiling it sets
+    on that ratio (lone step / per_seed)."""
     overrides: JsonDict = field(default_factory=dict)
     """Further Config fields of every benchmarked run, as JSON; e.g. '{"utd_variance_scale":
     1e-6}' holds the dynamic UTD near its late-training regime (stop probability ~1/2, UTD
