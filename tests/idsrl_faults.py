@@ -11,8 +11,10 @@ idsrl import it (also in a subprocess whose PYTHONPATH holds ``tests/``). ``faul
 - ``"none"``: plain Pendulum-v1.
 
 ``at`` counts the env's steps since it was built (all episodes). Only the training env is
-faulty: an instance reset with a seed >= 10_000 (idsrl's evaluation seeds) never is; with
-``only_seed`` only the env whose first reset has that seed (one seed of ``--seeds``) is.
+faulty: an instance reset with one of idsrl's evaluation start seeds (``10_000 + 1_000 *
+seed + i``, for the run seeds < 1_000 the tests use) never is; with ``only_seed`` only the env
+of that run seed (one seed of ``--seeds``: its first reset is that seed's ``env`` stream,
+``idsrl.seeding.int_seed(seed, "env")``) is.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from idsrl.seeding import int_seed
 
 ENV_ID = "IdsrlTest/Fault-v0"
 QUALIFIED_ID = f"idsrl_faults:{ENV_ID}"
@@ -40,10 +44,11 @@ class FaultWrapper(gym.Wrapper[Any, Any, Any, Any]):
         self.spared: bool | None = None  # decided by the first reset
 
     def reset(self, *, seed: int | None = None, options: Any = None) -> Any:
-        if seed is not None and seed >= 10_000:
+        if seed is not None and 10_000 <= seed < 10_000 + 1_000 * 1_000:
             self.evaluation = True
         if self.spared is None:
-            self.spared = self.only_seed is not None and seed != self.only_seed
+            own = None if self.only_seed is None else int_seed(self.only_seed, "env")
+            self.spared = own is not None and seed != own
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action: Any) -> Any:

@@ -49,6 +49,8 @@ def _bf16_pair() -> tuple[EnsembleLearner, EnsembleLearner]:
 
 def test_bfloat16_matches_float32_to_bfloat16_rounding() -> None:
     full, low = _bf16_pair()  # same seed: identical float32 weights
+    # Implicit where the probe says oneDNN rounds, explicit casts elsewhere: bfloat16 both.
+    assert low.critic.net.precision_mode() in ("bf16-implicit", "bf16-explicit")
     for a, b in zip(full.critic.parameters(), low.critic.parameters(), strict=True):
         assert torch.equal(a, b)
     g = torch.Generator().manual_seed(0)

@@ -12,13 +12,22 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from idsrl import resources
+from idsrl import precision
 from idsrl.buffer import ReplayBuffer
 from idsrl.config import Config, resolve
 from idsrl.learner import EnsembleLearner
-from idsrl.nets import EnsembleMLP, onednn_bf16_available
+from idsrl.nets import EnsembleMLP
 
-IMPLEMENTATIONS = ["explicit"] + (["implicit"] if onednn_bf16_available() else [])
+#: Why the implicit implementation's numerics cannot be tested on this machine, if they can't.
+NEEDS_ROUNDING_ONEDNN = (
+    "needs a CPU whose oneDNN rounds float32 matmuls to bfloat16 (AMX or AVX512-BF16; "
+    "idsrl.precision.implicit_bf16_rounds); on this CPU oneDNN's bfloat16 mode computes float32"
+)
+needs_rounding_onednn = pytest.mark.skipif(
+    not precision.implicit_bf16_rounds(), reason=NEEDS_ROUNDING_ONEDNN
+)
+#: explicit runs everywhere; implicit only where it really rounds (elsewhere it is refused).
+IMPLEMENTATIONS = ["explicit", pytest.param("implicit", marks=needs_rounding_onednn)]
 
 
 def _inputs(members: int, rows: int, width: int, seed: int = 0) -> torch.Tensor:
@@ -87,7 +96,7 @@ def _bf16_net(implementation: str, out_dim: int = 1) -> tuple[EnsembleMLP, Ensem
 @pytest.mark.parametrize("out_dim", [1, 6])
 def test_bfloat16_matches_float32_to_bfloat16_rounding(implementation: str, out_dim: int) -> None:
     full, low = _bf16_net(implementation, out_dim)
-    assert low.precision_mode() == implementation
+    assert low.precision_mode() == f"bf16-{implementation}"
     x = _inputs(3, 16, 5)
     out, grads, gx = _grads(full, full, x)
     out_low, grads_low, gx_low = _grads(low, low, x)
@@ -136,8 +145,12 @@ def test_explicit_bfloat16_runs_all_but_the_output_layer_on_bfloat16_tensors() -
     assert [d for d, _ in products.seen] == [torch.bfloat16, torch.bfloat16, torch.float32]
 
 
-@pytest.mark.skipif(not onednn_bf16_available(), reason="needs a CPU with oneDNN bfloat16")
-def test_implicit_bfloat16_runs_every_product_at_onednn_bf16_precision_and_restores_it() -> None:
+def test_implicit_bfloat16_runs_every_product_at_onednn_bf16_precision_and_restores_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """What the implicit path asks of oneDNN, on every machine: the probe is forced to pass
+    where it does not (whether oneDNN then rounds is the rounding test's, which needs it)."""
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: True)
     _, low = _bf16_net("implicit")
     before = torch.backends.mkldnn.matmul.fp32_precision  # type: ignore[attr-defined]
     with _Products() as products:
@@ -231,81 +244,215 @@ def test_explicit_casts_no_online_weight_per_forward() -> None:
     assert (2, 16, 16) in casts.shapes  # the target subset's weights, cast on the fly
 
 
-# --- auto ---------------------------------------------------------------------------------
+# --- the capability probe and auto -----------------------------------------------------------
+
+
+def test_the_probe_tells_a_bfloat16_product_from_a_float32_one() -> None:
+    a, b = precision.probe_operands()
+    rounded = torch.bmm(a.bfloat16().float(), b.bfloat16().float())
+    full = torch.bmm(a, b)
+    assert precision.rounds_to_bfloat16(rounded, a, b)
+    assert not precision.rounds_to_bfloat16(full, a, b)
+    # Noise of the size of bfloat16 rounding, but not the rounded product, is not it either.
+    noise = torch.randn(full.shape, generator=torch.Generator().manual_seed(1))
+    assert not precision.rounds_to_bfloat16(full + noise * (rounded - full).abs().mean(), a, b)
+
+
+def test_the_probe_answers_what_this_cpu_computes() -> None:
+    """On every CPU: the probe passes exactly where oneDNN's bfloat16 mode changes a float32
+    product (it fails on AVX2 and AVX512F-only CPUs, where that mode computes float32)."""
+    a, b = precision.probe_operands()
+    with precision.onednn_bf16():
+        out = torch.bmm(a, b)
+    assert precision.implicit_bf16_rounds() == (not torch.equal(out, torch.bmm(a, b)))
+
+
+@pytest.mark.parametrize("rounds", [True, False])
+def test_the_probe_follows_what_onednn_returns(monkeypatch: pytest.MonkeyPatch,
+                                               rounds: bool) -> None:  # fmt: skip
+    """Both answers on every machine: torch.bmm is replaced by one that does (or does not)
+    round its inputs to bfloat16, as oneDNN does on AMX (or on AVX512F-only CPUs)."""
+    real = torch.bmm
+
+    def fake(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        mode = torch.backends.mkldnn.matmul.fp32_precision  # type: ignore[attr-defined]
+        if rounds and mode == "bf16":
+            return real(x.bfloat16().float(), y.bfloat16().float())
+        return real(x, y)
+
+    monkeypatch.setattr(torch, "bmm", fake)
+    precision.implicit_bf16_rounds.cache_clear()
+    try:
+        assert precision.implicit_bf16_rounds() is rounds
+    finally:
+        monkeypatch.undo()
+        precision.implicit_bf16_rounds.cache_clear()
 
 
 def test_auto_resolves_per_device(monkeypatch: pytest.MonkeyPatch) -> None:
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
-    monkeypatch.setattr(resources, "cpu_has_bf16_units", lambda: True)
-    assert resources.resolve_matmul_dtype("auto", cpu) == "bfloat16"
-    monkeypatch.setattr(resources, "cpu_has_bf16_units", lambda: False)
-    assert resources.resolve_matmul_dtype("auto", cpu) == "float32"
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: True)
+    assert precision.resolve_matmul_dtype("auto", cpu) == "bfloat16"
+    assert precision.precision_mode("bfloat16", cpu) == "bf16-implicit"
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: False)
+    assert precision.resolve_matmul_dtype("auto", cpu) == "float32"
+    assert precision.precision_mode("bfloat16", cpu) == "bf16-explicit"
+    assert precision.precision_mode("float32", cpu) == "float32"
     monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: (8, 0))
-    assert resources.resolve_matmul_dtype("auto", cuda) == "bfloat16"
+    assert precision.resolve_matmul_dtype("auto", cuda) == "bfloat16"
+    assert precision.precision_mode("bfloat16", cuda) == "bf16-explicit"
     monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: (7, 5))
-    assert resources.resolve_matmul_dtype("auto", cuda) == "float32"
-    assert resources.resolve_matmul_dtype("auto", torch.device("mps")) == "float32"
+    assert precision.resolve_matmul_dtype("auto", cuda) == "float32"
+    assert precision.resolve_matmul_dtype("auto", torch.device("mps")) == "float32"
     for name in ("float32", "bfloat16"):
-        assert resources.resolve_matmul_dtype(name, cpu) == name
+        assert precision.resolve_matmul_dtype(name, cpu) == name
+    with pytest.raises(ValueError, match="resolve 'auto' first"):
+        precision.precision_mode("auto", cpu)
 
 
-@pytest.mark.parametrize(
-    ("amx", "avx512", "expected"), [(True, False, True), (False, True, True), (False, False, False)]
-)
-def test_cpu_bf16_probe_reads_torchs_probes(
-    monkeypatch: pytest.MonkeyPatch, amx: bool, avx512: bool, expected: bool
+@pytest.mark.parametrize("rounds", [True, False])
+def test_auto_implementation_follows_the_probe(monkeypatch: pytest.MonkeyPatch,
+                                               rounds: bool) -> None:  # fmt: skip
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: rounds)
+    _, low = _bf16_net("auto")
+    assert low.precision_mode() == ("bf16-implicit" if rounds else "bf16-explicit")
+    assert (low.shadow() is None) is rounds  # explicit keeps bfloat16 shadows
+    with _Products() as products:
+        low(_inputs(3, 4, 5))
+    if rounds:
+        assert all(d == torch.float32 and p == "bf16" for d, p in products.seen)
+    else:
+        assert [d for d, _ in products.seen] == [torch.bfloat16, torch.bfloat16, torch.float32]
+
+
+def test_the_implicit_implementation_is_refused_where_it_would_compute_float32(
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx, raising=False)
-    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512, raising=False)
-    resources.cpu_has_bf16_units.cache_clear()
-    try:
-        assert resources.cpu_has_bf16_units() is expected
-    finally:
-        resources.cpu_has_bf16_units.cache_clear()
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: False)
+    with pytest.raises(ValueError, match="would compute float32"):
+        _bf16_net("implicit")
+    # float32 nets have no bfloat16 to implement: any implementation is accepted.
+    EnsembleMLP(2, 3, 1, (4,), None, torch.float32, True, "implicit")
 
 
-def test_cpu_bf16_probe_falls_back_to_cpuinfo(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> None:
-    monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)
-    monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported", raising=False)
+def test_the_explicit_notice_is_said_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(precision, "_announced", False)
+    cpu = torch.device("cpu")
+    with pytest.warns(precision.ExplicitBfloat16Notice, match="explicit bfloat16 casts"):
+        precision.announce_precision("bf16-explicit", cpu)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        precision.announce_precision("bf16-explicit", cpu)  # said already
+        precision.announce_precision("float32", cpu)
+        precision.announce_precision("bf16-implicit", cpu)
+
+
+def test_the_hardware_record_names_the_cpu_and_threads(monkeypatch: pytest.MonkeyPatch,
+                                                        tmp_path: Path) -> None:  # fmt: skip
     cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text(
+        "processor\t: 0\nmodel name\t: Some Xeon\nflags\t\t: fpu avx2 avx512f amx_bf16 amx_tile\n"
+        "\nprocessor\t: 1\nmodel name\t: other\n"
+    )
     real_path = Path
-
-    def fake_path(name: str) -> Path:
-        return cpuinfo if name == "/proc/cpuinfo" else real_path(name)
-
-    monkeypatch.setattr(resources, "Path", fake_path)
-    for flags, expected in [("fpu avx512f amx_bf16 amx_tile", True), ("fpu avx2", False)]:
-        cpuinfo.write_text(f"flags\t\t: {flags}\n")
-        resources.cpu_has_bf16_units.cache_clear()
-        try:
-            assert resources.cpu_has_bf16_units() is expected
-        finally:
-            resources.cpu_has_bf16_units.cache_clear()
+    monkeypatch.setattr(precision, "Path", lambda name: cpuinfo if name == "/proc/cpuinfo"
+                        else real_path(name))  # fmt: skip
+    torch.set_num_threads(1)
+    record = precision.hardware_record(torch.device("cpu"))
+    assert record["cpu"]["model"] == "Some Xeon"
+    assert record["cpu"]["flags"] == ["avx2", "avx512f", "amx_bf16", "amx_tile"]
+    assert record["cpu"]["implicit_bf16_rounds"] == precision.implicit_bf16_rounds()
+    assert record["torch_threads"] == 1 and record["device"] == "cpu" and "cuda" not in record
 
 
 def _tiny(out: Path, **changes: Any) -> Config:
-    return Config(algo="ids", env="Pendulum-v1", steps=40, learning_starts=20, eval_every=20,
-                  eval_episodes=1, num_members=2, hidden_sizes=(8, 8), batch_size=8,
-                  buffer_size=64, progress=False, tensorboard=False, checkpoint_every=20,
-                  out=out, **changes)  # fmt: skip
+    fields: dict[str, Any] = dict(
+        algo="ids", env="Pendulum-v1", steps=40, learning_starts=20, eval_every=20,
+        eval_episodes=1, num_members=2, hidden_sizes=(8, 8), batch_size=8, buffer_size=64,
+        progress=False, tensorboard=False, checkpoint_every=20, out=out,
+    )  # fmt: skip
+    return Config(**{**fields, **changes})
 
 
-def test_config_json_records_the_dtype_used_and_resume_keeps_it(tmp_path: Path) -> None:
+@pytest.mark.parametrize("rounds", [True, False])
+def test_config_json_records_what_ran_and_resume_keeps_it(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, rounds: bool
+) -> None:
+    """Both answers of the probe on every machine (forced): ``auto`` records bfloat16 run
+    implicitly where oneDNN rounds, float32 elsewhere, with the machine it ran on."""
     from idsrl.agent import train
+    from idsrl.errors import ConfigError
 
-    expected = resources.resolve_matmul_dtype("auto", torch.device("cpu"))
-    train(_tiny(tmp_path / "auto", matmul_dtype="auto"))
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: rounds)
+    result = train(_tiny(tmp_path / "auto", matmul_dtype="auto", threads=1))
     saved = json.loads((tmp_path / "auto" / "config.json").read_text())
-    assert saved["config"]["matmul_dtype"] == expected
+    assert saved["config"]["matmul_dtype"] == ("bfloat16" if rounds else "float32")
+    assert saved["precision_mode"] == ("bf16-implicit" if rounds else "float32")
+    assert saved["precision_mode"] == result.agent.learner.critic.net.precision_mode()
+    hardware = saved["hardware"]
+    assert hardware["device"] == "cpu" and hardware["torch_threads"] == 1
+    assert hardware["cpu"]["model"] and isinstance(hardware["cpu"]["flags"], list)
+    assert "earlier" not in saved
     # A float32 run resumed with the default "auto" stays float32, whatever this CPU has.
     run = tmp_path / "f32"
     train(_tiny(run, matmul_dtype="float32"))
     result = train(dataclasses.replace(_tiny(run, matmul_dtype="auto"), steps=60), resume=True)
     assert result.agent.config.matmul_dtype == "float32"
     # An explicit other precision on resume is refused (the run would not be the same).
-    from idsrl.errors import ConfigError
-
     with pytest.raises(ConfigError, match="matmul_dtype"):
         train(dataclasses.replace(_tiny(run, matmul_dtype="bfloat16"), steps=80), resume=True)
+
+
+def test_a_run_resumed_on_another_machine_keeps_the_earlier_record(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from idsrl.agent import train
+
+    run = tmp_path / "moved"
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: True)
+    train(_tiny(run, matmul_dtype="bfloat16", steps=20, learning_starts=10, checkpoint_every=10))
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: False)
+    monkeypatch.setattr(precision, "_announced", True)
+    train(_tiny(run, matmul_dtype="bfloat16", learning_starts=10, checkpoint_every=10), resume=True)
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["precision_mode"] == "bf16-explicit"
+    assert [(e["precision_mode"], e["until_step"]) for e in saved["earlier"]] == [
+        ("bf16-implicit", 20)
+    ]
+
+
+def test_bfloat16_on_a_cpu_without_bfloat16_units_runs_explicit_and_really_rounds(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """``idsrl train --matmul-dtype bfloat16`` where oneDNN would compute float32 (forced
+    here, so on every machine): it says so once, records bf16-explicit, and its products
+    differ from float32 by bfloat16 rounding, not by float32's."""
+    from idsrl.agent import Agent
+    from idsrl.cli import main
+
+    monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: False)
+    monkeypatch.setattr(precision, "_announced", False)
+    out = tmp_path / "bf16"
+    with pytest.warns(precision.ExplicitBfloat16Notice):
+        main(["train", "--algo", "ids", "--env", "Pendulum-v1", "--steps", "40",
+              "--learning-starts", "20", "--eval-every", "20", "--eval-episodes", "1",
+              "--num-members", "2", "--hidden-sizes", "32", "32", "--batch-size", "8",
+              "--buffer-size", "64", "--no-progress", "--no-tensorboard",
+              "--matmul-dtype", "bfloat16", "--out", str(out)])  # fmt: skip
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["config"]["matmul_dtype"] == "bfloat16"
+    assert saved["precision_mode"] == "bf16-explicit"
+    critic = Agent.load(out).learner.critic
+    assert critic.net.precision_mode() == "bf16-explicit"
+    full = EnsembleMLP(critic.net.members, 3 + 1, 1, (32, 32))
+    full.load_state_dict(critic.net.state_dict())
+    x = _inputs(critic.net.members, 64, 4)
+    with torch.no_grad():
+        q_low, q_full = critic.net(x), full(x)
+    err = float((q_low - q_full).abs().max())
+    scale = float(q_full.abs().max())
+    # bfloat16 keeps 8 significant bits: its error here is ~1e-3 of the scale, float32's
+    # reordering error ~1e-7.
+    assert 1e-5 * scale < err < 3e-2 * scale

@@ -258,6 +258,10 @@ def test_in_bfloat16_a_seed_matches_its_lone_run_to_bfloat16_rounding() -> None:
     alone, _ = _learn(config, [0], 3)
     together, _ = _learn(config, [0, 5], 3)
     mine, theirs = _seed_slice(together, 0), _seed_slice(alone, 0)
+    # bfloat16 really ran: the same updates in float32 end elsewhere.
+    full = _seed_slice(_learn(_config("ids"), [0], 3)[0], 0)
+    assert together.critic.net.precision_mode().startswith("bf16-")
+    assert not torch.equal(full["critic.net.weights.0"], theirs["critic.net.weights.0"])
     for key in mine:
         if key.startswith(("actor.", "critic.", "target.", "log_alpha")):
             scale = float(theirs[key].abs().max()) + 1e-6

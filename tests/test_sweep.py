@@ -11,7 +11,7 @@ import pytest
 
 from idsrl.cli import main
 from idsrl.errors import ConfigError
-from idsrl.sweep import SweepArgs, expand, run_state
+from idsrl.sweep import PRESETS, SweepArgs, expand, run_state
 
 OVERRIDES = (
     '{"learning_starts": 40, "eval_every": 40, "eval_episodes": 1, "hidden_sizes": [8], '
@@ -114,12 +114,12 @@ def test_variants_add_an_axis_and_runs_start_seed_by_seed(tmp_path: Path) -> Non
         expand(SweepArgs(out=tmp_path, variants={"lam1": {"ids_etta": 1}}))
     with pytest.raises(ConfigError, match="plain directory names"):
         expand(SweepArgs(out=tmp_path, variants={"a/b": {"ids_eta": 1}}))
-    # The preset: eta over decades on sparse Hopper, 2 seeds, bfloat16, seed-major order.
+    # The preset: eta over decades on sparse Hopper, 2 seeds, float32, seed-major order.
     preset = expand(SweepArgs(out=tmp_path, preset="sensitivity-eta"))
     assert [c.ids_eta for c in preset] == [0.0, 1.0, 10.0, 100.0] * 2
     assert [c.seed for c in preset] == [0] * 4 + [1] * 4
     assert {(c.sparsity, c.steps, c.matmul_dtype, c.eval_episodes) for c in preset} == {
-        (0.9, 50_000, "bfloat16", 10)
+        (0.9, 50_000, "float32", 10)
     }
     assert str(preset[2].out).endswith("eta10/Hopper-v5-sparse0.9/ids/seed0")
     # --overrides apply under the preset's own overrides, variants over both.
@@ -127,10 +127,10 @@ def test_variants_add_an_axis_and_runs_start_seed_by_seed(tmp_path: Path) -> Non
         SweepArgs(
             out=tmp_path,
             preset="sensitivity-eta",
-            overrides={"matmul_dtype": "float32", "ids_eta": 5.0},
+            overrides={"matmul_dtype": "bfloat16", "ids_eta": 5.0},
         )
     )
-    assert {c.matmul_dtype for c in mixed} == {"float32"}
+    assert {c.matmul_dtype for c in mixed} == {"bfloat16"}
     assert [c.ids_eta for c in mixed][:4] == [0.0, 1.0, 10.0, 100.0]
 
 
@@ -231,10 +231,24 @@ def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path)
     assert {(c.steps, c.eval_every, c.eval_episodes, c.tensorboard) for c in configs} == {
         (100_000, 5000, 10, False)
     }
-    # sac (and so its SB3 reference) in float32, like for like; the rest at the default.
-    dtypes = {(c.algo, c.matmul_dtype) for c in configs}
-    assert dtypes == {("sac", "float32"), ("ids", "auto"), ("sunrise", "auto"),
-                      ("ids-fixed", "auto")}  # fmt: skip
+    # Every algorithm of the comparison in one precision, float32 (SB3's).
+    assert {c.matmul_dtype for c in configs} == {"float32"}
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_preset_pins_one_precision_for_every_cell(tmp_path: Path, preset: str) -> None:
+    configs = expand(SweepArgs(out=tmp_path, preset=preset))  # type: ignore[arg-type]
+    assert len({c.matmul_dtype for c in configs}) == 1
+    assert configs[0].matmul_dtype in ("float32", "bfloat16")
+    # A variant that changes the precision of some cells is refused.
+    with pytest.raises(ConfigError, match="one pinned precision"):
+        expand(
+            SweepArgs(
+                out=tmp_path,
+                preset=preset,  # type: ignore[arg-type]
+                variants={"a": {"matmul_dtype": "bfloat16"}, "b": {}},
+            )
+        )
 
 
 def test_results_keeps_finished_runs_and_counts_them_done(tmp_path: Path) -> None:

@@ -136,6 +136,12 @@ def test_bfloat16_training_reaches_updates_and_resumes_exactly(tmp_path: Path) -
     assert sum(r["actor_updates"] for r in full.metrics) == STEPS - STARTS + 1
     for row in full.metrics:
         assert math.isfinite(row["critic_loss"]) and math.isfinite(row["eval_return_mean"])
+    # bfloat16 really ran (implicit where oneDNN rounds, explicit casts elsewhere): the
+    # config records it, and the same run in float32 computes other numbers.
+    saved = json.loads((tmp_path / "full" / "config.json").read_text())
+    assert saved["precision_mode"] in ("bf16-implicit", "bf16-explicit")
+    f32 = train(tiny("ids", None, hidden_sizes=(16, 16), matmul_dtype="float32"))
+    assert comparable(f32.metrics) != comparable(full.metrics)
     out = tmp_path / "resumed"
     changes = dict(hidden_sizes=(16, 16), matmul_dtype="bfloat16")
     train(tiny("ids", out, steps=250, eval_every=150, **changes))

@@ -36,8 +36,8 @@ from idsrl.flops import (
     env_step_flops,
 )
 from idsrl.io import atomic_write_bytes
-from idsrl.nets import _onednn_bf16
-from idsrl.resources import synchronize
+from idsrl.precision import hardware_record, onednn_bf16
+from idsrl.resources import resolve_device, synchronize
 
 # --- the machine's matmul rate --------------------------------------------------------------
 
@@ -73,7 +73,7 @@ class MatmulProbe:
         self.times.clear()
 
     def sample(self) -> None:
-        with _onednn_bf16(self.implicit):
+        with onednn_bf16(self.implicit):
             synchronize(self.device)
             tick = time.perf_counter()
             torch.bmm(self.x, self.w)
@@ -193,10 +193,10 @@ class AlgoTimer:
         self.shapes = Shapes.of(trainer.config, obs_dim, act_dim)
         width = max(args.hidden_sizes)
         self.matmul_dtype = trainer.config.matmul_dtype  # resolved ("auto" never)
-        mode = trainer.learner.critic.net.precision_mode()
-        dtype = torch.bfloat16 if mode == "explicit" else torch.float32
+        self.precision_mode = mode = trainer.learner.critic.net.precision_mode()
+        dtype = torch.bfloat16 if mode == "bf16-explicit" else torch.float32
         self.probe = MatmulProbe(self.shapes.critics, args.batch_size, width, trainer.device,
-                                 dtype, implicit=mode == "implicit")  # fmt: skip
+                                 dtype, implicit=mode == "bf16-implicit")  # fmt: skip
         self.steps = self.critic_updates = 0
         self.elapsed = self.env_time = self.update_time = 0.0
         self.block_rates: list[float] = []
@@ -233,6 +233,7 @@ class AlgoTimer:
         return {
             "algo": self.algo,
             "matmul_dtype": self.matmul_dtype,
+            "precision_mode": self.precision_mode,
             "steps_per_s": steps_per_s,
             "steps": steps,
             "block_steps_per_s": self.block_rates,
@@ -394,17 +395,19 @@ def bench_seeds(args: BenchArgs, algo: Algo, matmul_dtype: str) -> dict[str, Any
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """The printed table: one line per algorithm."""
     head = (
-        f"{'algo':<10} {'dtype':<8} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} {'GFLOP/s':>8} "
+        f"{'algo':<10} {'precision':<13} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} "
+        f"{'GFLOP/s':>8} "
         f"{'matmul GFLOP/s':>14} {'fraction':>8} {'env+act ms':>10} {'update ms':>9} "
         f"{'matmul ms':>9} {'other ms':>8}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
         if "flops_per_step" not in r:
-            lines.append(f"{r['algo']:<10} {'float32':<8} {r['steps_per_s']:>8.2f}")
+            lines.append(f"{r['algo']:<10} {'float32':<13} {r['steps_per_s']:>8.2f}")
             continue
         lines.append(
-            f"{r['algo']:<10} {r['matmul_dtype']:<8} {r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
+            f"{r['algo']:<10} {r.get('precision_mode', r['matmul_dtype']):<13} "
+            f"{r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
             f"{r['flops_per_step'] / 1e9:>10.3f} {r['achieved_gflops']:>8.1f} "
             f"{r['matmul_gflops']:>14.1f} {r['fraction_of_matmul']:>8.1%} "
             f"{r['env_and_acting_s_per_step'] * 1e3:>10.2f} {r['update_s_per_step'] * 1e3:>9.1f} "
@@ -445,6 +448,7 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
         "settings": settings,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
+        "hardware": hardware_record(resolve_device(args.device)),
         "results": {
             (f"{r['algo']}/{r['matmul_dtype']}" if several else r["algo"]): r for r in rows
         },

@@ -10,6 +10,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from idsrl.seeding import torch_generator
+
 
 @dataclass
 class Batch:
@@ -56,12 +58,14 @@ class ReplayBuffer:
         device: torch.device,
         seed: int,
     ) -> None:
+        """``seed``: the run's seed; minibatch indices come from its ``replay`` stream and
+        the bootstrap masks from its ``masks`` stream (:mod:`idsrl.seeding`)."""
         self.capacity = capacity
         self.members = members
         self.bootstrap_prob = bootstrap_prob
         self.device = device
-        self.generator = torch.Generator(device=device)
-        self.generator.manual_seed(seed)
+        self.generator = torch_generator(seed, "replay", device)
+        self.mask_generator = torch_generator(seed, "masks", device)
 
         # One row per transition, [obs | act | reward | next_obs | terminated | truncated |
         # masks]: a minibatch is one gather of rows instead of seven, and obs and act are
@@ -119,7 +123,7 @@ class ReplayBuffer:
             self.mask[i].fill_(1.0)  # every member trains on it: no draw, no allocation
         else:
             self.mask[i] = bootstrap_masks(
-                1, self.members, self.bootstrap_prob, self.generator, self.device
+                1, self.members, self.bootstrap_prob, self.mask_generator, self.device
             )[0]
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
@@ -136,7 +140,7 @@ class ReplayBuffer:
         )  # fmt: skip
 
     def state_dict(self) -> dict[str, Any]:
-        """The stored transitions (only the filled part), pointer and sampling RNG."""
+        """The stored transitions (only the filled part), pointer, sampling and mask RNGs."""
         # clone: a compact copy of the filled rows. A view would make torch.save write the
         # whole preallocated storage.
         tensors = {
@@ -148,6 +152,7 @@ class ReplayBuffer:
             "ptr": self.ptr,
             "size": self.size,
             "generator": self.generator.get_state(),
+            "mask_generator": self.mask_generator.get_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -162,6 +167,8 @@ class ReplayBuffer:
         self.ptr = int(state["ptr"])
         self.size = size
         self.generator.set_state(state["generator"])
+        if "mask_generator" in state:  # checkpoints before idsrl.seeding drew both from one
+            self.mask_generator.set_state(state["mask_generator"])
 
 
 class SeedReplay:

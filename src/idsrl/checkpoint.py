@@ -1,7 +1,13 @@
-"""Checkpoint files: checksummed, written atomically, the last two kept.
+"""Checkpoint files: checksummed, written atomically, the last two kept; and policy files.
 
-A file is ``MAGIC + sha256(payload) + payload`` where the payload is a ``torch.save`` of a
-dict. A truncated or corrupted file fails the checksum and is reported, never half-loaded.
+A checkpoint is ``MAGIC + sha256(payload) + payload`` where the payload is a ``torch.save``
+of a dict. A truncated or corrupted file fails the checksum and is reported, never
+half-loaded.
+
+A policy file (``Agent.save``) is ``POLICY_MAGIC + version (uint32, little-endian) +
+sha256(payload) + payload``: the networks and config an agent acts with, no replay, no
+optimizer state. Its payload holds only tensors and plain values, and is read with
+``torch.load(weights_only=True)`` (no arbitrary unpickling of a file someone sent you).
 """
 
 from __future__ import annotations
@@ -9,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import io
 import re
+import struct
 import warnings
 from pathlib import Path
 from typing import Any
@@ -21,6 +28,8 @@ from idsrl.io import atomic_write_bytes
 MAGIC = b"IDSRLCK1"
 FORMAT_VERSION = 1
 KEEP = 2
+POLICY_MAGIC = b"IDSRLPOL"
+POLICY_FORMAT_VERSION = 1
 _NAME = re.compile(r"^checkpoint-(\d+)\.pt$")
 
 
@@ -121,3 +130,75 @@ def quarantine_newer(run_dir: Path, used: Path) -> list[Path]:
     for tmp in folder.glob(".checkpoint-*.tmp"):
         tmp.unlink(missing_ok=True)
     return moved
+
+
+def file_kind(path: Path) -> str:
+    """``"checkpoint"``, ``"policy"`` or ``"other"``, by the file's first bytes."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(len(MAGIC))
+    except OSError as exc:
+        raise CheckpointError(f"cannot read {path}: {exc}") from exc
+    return {MAGIC: "checkpoint", POLICY_MAGIC: "policy"}.get(head, "other")
+
+
+def save_policy(path: Path, state: dict[str, Any]) -> None:
+    """Write ``state`` (tensors and plain values only) as a policy file, atomically."""
+    buffer = io.BytesIO()
+    torch.save({"format_version": POLICY_FORMAT_VERSION, **state}, buffer)
+    payload = buffer.getvalue()
+    version = struct.pack("<I", POLICY_FORMAT_VERSION)
+    atomic_write_bytes(path, POLICY_MAGIC + version + hashlib.sha256(payload).digest() + payload)
+
+
+def read_policy(path: Path) -> dict[str, Any]:
+    """Load a policy file, verifying its header, format version and checksum; anything else
+    is a one-line :class:`CheckpointError` saying what the file is instead."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read policy file {path}: {exc}") from exc
+    if not data.startswith(POLICY_MAGIC):
+        raise CheckpointError(f"{path} is not an idsrl policy file ({_describe(data)})")
+    head = len(POLICY_MAGIC) + 4 + 32
+    if len(data) < head:
+        raise CheckpointError(f"{path} is a truncated idsrl policy file ({len(data)} bytes)")
+    (version,) = struct.unpack("<I", data[len(POLICY_MAGIC) : len(POLICY_MAGIC) + 4])
+    if version != POLICY_FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} is an idsrl policy file of format version {version}; this idsrl reads "
+            f"version {POLICY_FORMAT_VERSION} (written by a different idsrl version?)"
+        )
+    digest, payload = data[head - 32 : head], data[head:]
+    if hashlib.sha256(payload).digest() != digest:
+        raise CheckpointError(f"{path} is a corrupt or truncated policy file (checksum mismatch)")
+    try:
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except Exception as exc:  # a valid checksum over a payload that is not plain tensors
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"cannot read policy file {path}: {first}") from exc
+    if not isinstance(state, dict) or state.get("format_version") != version:
+        raise CheckpointError(f"{path}: the payload of the policy file is not a version-"
+                              f"{version} policy")  # fmt: skip
+    return state
+
+
+def describe_head(path: Path) -> str:
+    """What a file looks like by its first bytes, for an error message (``"it is empty"``,
+    ``"it starts with b'...'"``, ...)."""
+    try:
+        with open(path, "rb") as handle:
+            return _describe(handle.read(16))
+    except OSError as exc:
+        return f"unreadable: {exc}"
+
+
+def _describe(data: bytes) -> str:
+    """What a file that is not a policy file looks like, for an error message."""
+    if not data:
+        return "it is empty"
+    if data.startswith(MAGIC):
+        return "it is an idsrl checkpoint"
+    if data.startswith(b"PK\x03\x04"):
+        return "it is a zip archive, e.g. a plain torch.save or a Stable-Baselines3 model"
+    return f"it starts with {data[:8]!r}"

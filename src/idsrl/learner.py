@@ -31,7 +31,8 @@ from idsrl.buffer import Batch, ReplayBuffer
 from idsrl.config import Config
 from idsrl.nets import EnsembleActor, EnsembleCritic, polyak_update
 from idsrl.optim import SlotAdam
-from idsrl.resources import resolve_matmul_dtype
+from idsrl.precision import resolve_matmul_dtype
+from idsrl.seeding import torch_generator
 
 _CPU_FUSED_ADAM = tuple(int(v) for v in torch.__version__.split(".")[:2]) >= (2, 4)
 
@@ -108,9 +109,9 @@ class EnsembleLearner:
         n, e = self.s * self.n, self.s * self.num_critics
         actors, critics = [], []
         for seed in self.seeds:
-            # Each seed's initial weights are its single run's: actor, then critic, from a
-            # generator seeded with the seed.
-            init = torch.Generator().manual_seed(seed)
+            # Each seed's initial weights are its single run's: actor, then critic, from the
+            # seed's ``weights`` stream (idsrl.seeding).
+            init = torch_generator(seed, "weights")
             actors.append(EnsembleActor(self.n, obs_dim, act_dim, hidden, init, low, ref))
             critics.append(EnsembleCritic(self.num_critics, obs_dim, act_dim, hidden, init,
                                           low, True, ref))  # fmt: skip
@@ -142,12 +143,8 @@ class EnsembleLearner:
         self.critic_opt = self._optimizer(list(self.critic.parameters()), config.critic_lr)
         self.alpha_opt = self._optimizer([self.log_alpha], config.alpha_lr)
         # Noise for actions, target subsets and the dynamic-UTD coin, on the learner's
-        # device: one generator per seed, seeded as that seed's single run.
-        self.generators = []
-        for seed in self.seeds:
-            generator = torch.Generator(device=device)
-            generator.manual_seed(seed + 1)
-            self.generators.append(generator)
+        # device: one generator per seed, its ``noise`` stream (as that seed's single run).
+        self.generators = [torch_generator(seed, "noise", device) for seed in self.seeds]
         self.generator = self.generators[0]
         # Member index of every critic of a seed (member-major order).
         self.critic_member = torch.arange(self.n, device=device).repeat_interleave(self.per)
@@ -332,11 +329,17 @@ class EnsembleLearner:
         weight = None
         assert c.backup_temperature is not None
         if c.backup_temperature > 0:
-            std = _stack([
-                fm.ensemble_mean_var(next_q[i].reshape(-1, batch_size), dim=0)[1].sqrt()
+            # Per seed, so that each seed's sigmoid runs on a tensor of its lone run's size:
+            # torch's CPU kernels compute the last partial chunk of a tensor (under 2 SIMD
+            # vectors) with scalar code that rounds transcendentals differently from the
+            # vector code, and where that chunk falls depends on the tensor's size.
+            weight = _stack([
+                fm.sunrise_backup_weight(
+                    fm.ensemble_mean_var(next_q[i].reshape(-1, batch_size), dim=0)[1].sqrt(),
+                    c.backup_temperature,
+                )
                 for i in range(seeds)
             ])  # fmt: skip
-            weight = fm.sunrise_backup_weight(std, c.backup_temperature)
         return y, weight
 
     def update_critic(self, batch: Batch, active: Sequence[bool] | None = None) -> Tensor:

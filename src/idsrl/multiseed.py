@@ -31,16 +31,17 @@ from idsrl.evaluation import HostStats, dense_reward, eval_start_seed, metrics_r
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
+from idsrl.precision import announce_precision, precision_mode, resolve_matmul_dtype
 from idsrl.records import Records
 from idsrl.resources import (
     check_memory,
     resolve_device,
-    resolve_matmul_dtype,
     set_threads,
     warn_if_cpu_shared,
 )
 from idsrl.runstate import RunState
-from idsrl.trainer import DRAIN_EVERY, _seed_everything
+from idsrl.seeding import seed_globals
+from idsrl.trainer import DRAIN_EVERY
 
 
 def seed_configs(config: Config) -> list[Config]:
@@ -134,6 +135,8 @@ class SeedsTrainer:
         self.device = resolve_device(config.device)
         dtype = resolve_matmul_dtype(config.matmul_dtype, self.device)
         self.config = config = dataclasses.replace(config, matmul_dtype=dtype)  # type: ignore[arg-type]
+        self.precision_mode = precision_mode(dtype, self.device)  # what config.json records
+        announce_precision(self.precision_mode, self.device)
         set_threads(config)
         warn_if_cpu_shared(config, self.device)
         self.configs = seed_configs(config)
@@ -144,7 +147,7 @@ class SeedsTrainer:
         assert isinstance(self.envs[0].action_space, gym.spaces.Box)
         self.scaler = ActionScaler(self.envs[0].action_space)
         check_memory(config, obs_dim, act_dim, self.device)
-        _seed_everything(self.seeds[0])
+        seed_globals(self.seeds[0])
         self.learner = EnsembleLearner(config, obs_dim, act_dim, self.device, seeds=self.seeds)
         assert config.num_members is not None and config.bootstrap_prob is not None
         buffers = [
@@ -155,7 +158,7 @@ class SeedsTrainer:
                 config.num_members,
                 config.bootstrap_prob,
                 self.device,
-                seed=s + 2,
+                seed=s,
             )
             for s in self.seeds
         ]

@@ -7,20 +7,25 @@ matrix product, the buffers and the skinny products are chosen here rather than 
 - ``matmul_dtype`` float32: every layer in float32. ReLU's backward runs in place on the
   gradient buffer this function owns, and a 1-wide output layer's input gradient is an
   elementwise product, not a ``K = 1`` outer-product ``bmm`` (slow in MKL).
-- ``matmul_dtype`` bfloat16 has two implementations, by device:
+- ``matmul_dtype`` bfloat16 has two implementations, chosen by one capability probe
+  (:func:`idsrl.precision.implicit_bf16_rounds`: does oneDNN on this CPU really round a
+  float32 product to bfloat16?):
 
-  - on a CPU with oneDNN bfloat16 support (AMX or AVX512-BF16), *implicit*: every tensor
-    stays float32 and every product of this function runs under oneDNN's bfloat16 precision
-    for float32 matmuls (``torch.backends.mkldnn.matmul.fp32_precision = "bf16"``, set only
-    inside this function's forward and backward): the inputs of each product are rounded to
-    bfloat16, products and accumulation are float32, the result is float32. oneDNN rounds
-    while it packs the operands, so no cast is a separate pass over memory. Measured faster
-    than the explicit path on this project's AMX CPU (docs/performance.md).
-  - elsewhere (CUDA), *explicit*: every layer but the output layer multiplies bfloat16
-    tensors, with bfloat16 activations (ReLU and its backward included); the output layer
-    and its accumulation stay float32. The bfloat16 weights are *shadows*, cast once per
-    optimizer step (:meth:`EnsembleMLP.refresh_shadow`, which the learner calls after every
-    ``step()``), not on every forward.
+  - on a CPU where the probe passes (AMX or AVX512-BF16 in practice), *implicit*
+    (``bf16-implicit``): every tensor stays float32 and every product of this function runs
+    under oneDNN's bfloat16 precision for float32 matmuls
+    (``torch.backends.mkldnn.matmul.fp32_precision = "bf16"``, set only inside this
+    function's forward and backward): the inputs of each product are rounded to bfloat16,
+    products and accumulation are float32, the result is float32. oneDNN rounds while it
+    packs the operands, so no cast is a separate pass over memory. Measured faster than the
+    explicit path on an AMX CPU (docs/performance.md).
+  - elsewhere (CUDA, and CPUs where oneDNN would silently compute float32, such as AVX2 or
+    AVX512F-only x86), *explicit* (``bf16-explicit``): every layer but the output layer
+    multiplies bfloat16 tensors, with bfloat16 activations (ReLU and its backward
+    included); the output layer and its accumulation stay float32. The bfloat16 weights are
+    *shadows*, cast once per optimizer step (:meth:`EnsembleMLP.refresh_shadow`, which the
+    learner calls after every ``step()``), not on every forward. On a CPU without bfloat16
+    units these products run in software, far slower than float32.
 
   Either way the master weights, their gradients, the optimizer state, losses and targets
   are float32.
@@ -28,47 +33,20 @@ matrix product, the buffers and the skinny products are chosen here rather than 
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import itertools
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
+from idsrl import precision
+
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 _threshold_backward_ = torch.ops.aten.threshold_backward.grad_input
-
-
-@functools.cache
-def onednn_bf16_available() -> bool:
-    """Whether float32 matmuls on this CPU can run at oneDNN's bfloat16 precision."""
-    try:
-        _ = torch.backends.mkldnn.matmul.fp32_precision  # type: ignore[attr-defined]  # torch >= 2.9
-        return bool(torch.backends.mkldnn.is_available()) and bool(
-            torch.ops.mkldnn._is_mkldnn_bf16_supported()
-        )
-    except (AttributeError, RuntimeError):
-        return False
-
-
-@contextlib.contextmanager
-def _onednn_bf16(enabled: bool) -> Iterator[None]:
-    """Float32 matmuls at oneDNN's bfloat16 precision inside the block (when ``enabled``)."""
-    if not enabled:
-        yield
-        return
-    matmul = torch.backends.mkldnn.matmul  # type: ignore[attr-defined]
-    previous = matmul.fp32_precision
-    matmul.fp32_precision = "bf16"
-    try:
-        yield
-    finally:
-        matmul.fp32_precision = previous
 
 
 def _input_grad(g: Tensor, w: Tensor, dtype: torch.dtype) -> Tensor:
@@ -107,7 +85,7 @@ class _StackFunction(torch.autograd.Function):
             # float32 tensors: bmm then the bias in place, measured 4% faster per ids step
             # than baddbmm (its broadcast copy of the bias into the fresh output costs a
             # pass). bfloat16 tensors: baddbmm, which adds the bias before the one rounding.
-            with _onednn_bf16(implicit):
+            with precision.onednn_bf16(implicit):
                 full = w.dtype == torch.float32
                 h = torch.bmm(h, w).add_(b) if full else torch.baddbmm(b, h, w)
             if layer < layers - 1:
@@ -123,7 +101,7 @@ class _StackFunction(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, ...]:
-        with _onednn_bf16(ctx.implicit):
+        with precision.onednn_bf16(ctx.implicit):
             return _StackFunction._backward(ctx, grad_out)
 
     @staticmethod
@@ -174,7 +152,8 @@ class EnsembleMLP(nn.Module):
 
     ``matmul_dtype`` (``Config.matmul_dtype``) is the precision of the products, and
     ``implementation`` how bfloat16 is done (see the module docstring): ``"auto"`` (implicit
-    on a CPU with oneDNN bfloat16, explicit elsewhere), ``"implicit"`` or ``"explicit"``.
+    where the probe passes, explicit elsewhere), ``"implicit"`` (refused where the probe
+    fails: it would compute float32) or ``"explicit"``.
     In the explicit implementation with ``shadow`` (the default) the module keeps bfloat16
     copies of the weights and biases of every layer but the last, refreshed by
     :meth:`refresh_shadow`; without it (the target critics, changed by Polyak steps and used
@@ -231,13 +210,14 @@ class EnsembleMLP(nn.Module):
         return self._frozen
 
     def precision_mode(self) -> str:
-        """``"float32"``, ``"implicit"`` or ``"explicit"`` bfloat16 on the current device."""
+        """``"float32"``, ``"bf16-implicit"`` or ``"bf16-explicit"`` on the current device
+        (:data:`idsrl.precision.PRECISION_MODES`); ``auto`` decides by
+        :func:`idsrl.precision.precision_mode`, the one capability probe."""
         if self.matmul_dtype == torch.float32:
             return "float32"
         if self.implementation != "auto":
-            return self.implementation
-        on_cpu = self.weights[0].device.type == "cpu"
-        return "implicit" if on_cpu and onednn_bf16_available() else "explicit"
+            return f"bf16-{self.implementation}"
+        return precision.precision_mode("bfloat16", self.weights[0].device)
 
     def _low_layer(self, layer: int) -> bool:
         """Whether ``layer``'s products take bfloat16 tensors (explicit bfloat16 only)."""
@@ -260,10 +240,18 @@ class EnsembleMLP(nn.Module):
         the shadows the choice needs; also re-run after the module moves (``_apply``)."""
         if implementation not in ("auto", "implicit", "explicit"):
             raise ValueError(f"unknown bfloat16 implementation {implementation!r}")
+        on_cpu = self.weights[0].device.type == "cpu"
+        if (implementation == "implicit" and self.matmul_dtype != torch.float32
+                and not (on_cpu and precision.implicit_bf16_rounds())):  # fmt: skip
+            raise ValueError(
+                "the implicit bfloat16 implementation needs a CPU whose oneDNN rounds float32 "
+                "matmuls to bfloat16 (idsrl.precision.implicit_bf16_rounds is False here: it "
+                "would compute float32); use 'explicit' or 'auto'"
+            )
         self.implementation = implementation
         mode = self.precision_mode()
-        self._implicit = mode == "implicit"
-        keep = self._keep_shadow and mode == "explicit"
+        self._implicit = mode == "bf16-implicit"
+        keep = self._keep_shadow and mode == "bf16-explicit"
         with torch.no_grad():
             self._shadow = self._cast(self.frozen_parameters()) if keep else None
 

@@ -25,6 +25,7 @@ from idsrl.acting_stats import COLUMNS
 from idsrl.config import Config, to_json_dict
 from idsrl.envs import env_record
 from idsrl.io import atomic_write_bytes
+from idsrl.precision import hardware_record, precision_mode
 
 METRIC_FIELDS = [
     "step", "eval_return_mean", "eval_return_std", "eval_dense_return_mean",
@@ -135,15 +136,52 @@ class ProgressSink(Sink):
 
 
 def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
-    """``config.json``: the resolved config, the env's record, library versions, the device."""
+    """``config.json``: the resolved config, the env's record, library versions, and what
+    really ran: the precision mode (``float32``, ``bf16-implicit`` or ``bf16-explicit``,
+    :func:`idsrl.precision.precision_mode`), the device, the CPU model and its relevant flags
+    (or the CUDA device's name and capability) and the torch thread count
+    (:func:`idsrl.precision.hardware_record`).
+
+    A resumed run rewrites it; when the precision mode or the machine changed since the last
+    write, the earlier ones are kept under ``"earlier"`` (oldest first), each with the step
+    the run had reached then, so a run that moved between machines says so.
+    """
     env = env_record(config.env, config.env_kwargs, config.sparse_threshold, config.sparsity)
-    record = {
+    ran = {
+        "precision_mode": precision_mode(config.matmul_dtype, device),
+        "hardware": hardware_record(device),
+    }
+    record: dict[str, Any] = {
         "config": to_json_dict(config),
         "env": env,
         "versions": {"torch": torch.__version__, "numpy": np.__version__},
         "device": str(device),
+        **ran,
     }
-    atomic_write_bytes(run_dir / "config.json", json.dumps(record, indent=2).encode())
+    path = run_dir / "config.json"
+    earlier: list[dict[str, Any]] = []
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = {}
+        earlier = list(old.get("earlier", []))
+        before = {k: old.get(k) for k in ran}
+        if "precision_mode" in old and before != ran:
+            earlier.append({**before, "until_step": _last_step(run_dir)})
+    if earlier:
+        record["earlier"] = earlier
+    atomic_write_bytes(path, json.dumps(record, indent=2).encode())
+
+
+def _last_step(run_dir: Path) -> int:
+    """The step of metrics.csv's last row (0 without one)."""
+    try:
+        with open(run_dir / "metrics.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError:
+        return 0
+    return int(float(rows[-1]["step"])) if rows else 0
 
 
 class Records:

@@ -4,18 +4,15 @@ Everything here looks at the machine, not at the algorithm: :func:`resolve_devic
 ``Config.device`` into a ``torch.device``, :func:`set_threads` applies ``Config.threads``,
 :func:`warn_if_cpu_shared` warns before several torch threads share a busy CPU,
 :func:`check_memory` refuses a config whose replay and networks cannot fit
-(:func:`estimated_bytes`), :func:`resolve_matmul_dtype` turns ``Config.matmul_dtype``
-``auto`` into the precision this device runs fastest at, and :func:`synchronize` waits for a
-device's queued work (for timings).
+(:func:`estimated_bytes`), and :func:`synchronize` waits for a device's queued work (for
+timings). The precision of the products is decided in :mod:`idsrl.precision`.
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 import os
 import warnings
-from pathlib import Path
 
 import torch
 
@@ -47,38 +44,6 @@ def set_threads(config: Config) -> None:
     """Apply ``Config.threads`` (torch's intra-op threads; 0 leaves torch's default)."""
     if config.threads > 0:
         torch.set_num_threads(config.threads)
-
-
-@functools.cache
-def cpu_has_bf16_units() -> bool:
-    """Whether this CPU has bfloat16 matrix or dot-product units (AMX or AVX512-BF16).
-
-    torch's own probes (``torch.cpu._is_amx_tile_supported``,
-    ``torch.cpu._is_avx512_bf16_supported``) where this torch has them, else the flags of
-    ``/proc/cpuinfo`` (Linux); False when neither answers.
-    """
-    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
-    found = [getattr(torch.cpu, name, None) for name in probes]
-    if any(probe is not None for probe in found):
-        return any(bool(probe()) for probe in found if probe is not None)
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split()
-    except OSError:
-        return False
-    return "amx_bf16" in flags or "avx512_bf16" in flags
-
-
-def resolve_matmul_dtype(name: str, device: torch.device) -> str:
-    """``Config.matmul_dtype`` as run on ``device``: ``auto`` is bfloat16 on CPUs with AMX
-    or AVX512-BF16 (:func:`cpu_has_bf16_units`) and on CUDA GPUs of compute capability 8.0
-    or higher (bf16 tensor cores), float32 elsewhere; other values are kept."""
-    if name != "auto":
-        return name
-    if device.type == "cuda":
-        return "bfloat16" if torch.cuda.get_device_capability(device) >= (8, 0) else "float32"
-    if device.type == "cpu" and cpu_has_bf16_units():
-        return "bfloat16"
-    return "float32"
 
 
 def synchronize(device: torch.device) -> None:

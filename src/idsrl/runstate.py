@@ -28,6 +28,7 @@ from idsrl.errors import ConfigError, EnvError
 from idsrl.evaluation import MEAN_STATS, HostStats
 from idsrl.learner import EnsembleLearner
 from idsrl.records import METRIC_FIELDS
+from idsrl.seeding import int_seed, numpy_generator
 
 
 @dataclass
@@ -55,7 +56,7 @@ class RunState:
         buffer: ReplayBuffer,
     ) -> None:
         self.config, self.env, self.learner, self.buffer = config, env, learner, buffer
-        self.rng = np.random.default_rng(config.seed + 3)  # warm-up actions
+        self.rng = numpy_generator(config.seed, "warmup")  # warm-up actions
         self.step = 0
         self.train_returns: list[float] = []
         self.train_dense_returns: list[float] = []  # the same episodes' dense returns
@@ -64,7 +65,7 @@ class RunState:
         self.stats = HostStats()
         self.last_checkpoint: Path | None = None
         self.obs: np.ndarray
-        self.episode = self._start_episode(reset_seed=config.seed)
+        self.episode = self._start_episode(reset_seed=int_seed(config.seed, "env"))
 
     # --- episodes --------------------------------------------------------------------------
 

@@ -63,6 +63,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         sparsities=[0.0, 0.9],
         seeds=[0, 1, 2, 3],
         steps=300_000,
+        # One precision for the whole figure, the same on every machine (bfloat16 on a GPU:
+        # --overrides '{"matmul_dtype": "bfloat16"}').
+        overrides={"matmul_dtype": "float32"},
     ),
     "sensitivity-eta": dict(
         algos=["ids"],
@@ -70,16 +73,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         sparsities=[0.9],
         seeds=[0, 1],
         steps=50_000,
-        overrides=dict(_STUDY_50K, matmul_dtype="bfloat16"),
+        # One precision for every cell; float32 runs at full speed on every machine (the
+        # committed cells of docs/results/sensitivity ran bf16-implicit on an AMX CPU).
+        overrides=dict(_STUDY_50K, matmul_dtype="float32"),
         variants={f"eta{eta:g}": {"ids_eta": eta} for eta in (0.0, 1.0, 10.0, 100.0)},
     ),
     "study": dict(
         seeds=[0, 1, 2],
         steps=100_000,
-        overrides=_STUDY_100K,
-        # sac gains ~6% from bfloat16 here (issue 11): float32 keeps it like for like with
-        # the float32-only SB3 reference it is checked against.
-        algo_overrides={"sac": {"matmul_dtype": "float32"}},
+        # One precision for every algorithm of the comparison: float32, which SB3 computes
+        # in, which means the same on every machine, and which runs at full speed on every
+        # CPU (bfloat16 is ~35x slower than float32 without bfloat16 units). Stage 1's ids
+        # cells ran bf16-implicit before this pin (docs/results/study/README.md).
+        overrides=dict(_STUDY_100K, matmul_dtype="float32"),
         stages=[
             dict(algos=["ids", "sac"], envs=["Hopper-v5"], sparsities=[0.0, 0.9]),
             dict(algos=["sb3-sac"], envs=["Hopper-v5"], sparsities=[0.0]),
@@ -185,6 +191,13 @@ def expand(args: SweepArgs) -> list[Config]:
                             run["out"] = str(root / task / algo / f"seed{seed}")
                             run["progress"] = False
                             configs.append(resolve(from_json_dict(run)))
+    if args.preset is not None:
+        dtypes = sorted({c.matmul_dtype for c in configs})
+        if len(dtypes) != 1 or dtypes[0] == "auto":
+            raise ConfigError(
+                f"preset {args.preset!r} must run every cell in one pinned precision, got "
+                f"matmul_dtype {', '.join(dtypes)}; set it in --overrides, not per variant"
+            )
     return configs
 
 

@@ -11,7 +11,6 @@ memory (:mod:`idsrl.resources`). The loop owns no file format and no formula.
 from __future__ import annotations
 
 import dataclasses
-import random
 import time
 from pathlib import Path
 from typing import Any, NoReturn
@@ -34,15 +33,16 @@ from idsrl.evaluation import (
 )
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.learner import EnsembleLearner
+from idsrl.precision import announce_precision, precision_mode, resolve_matmul_dtype
 from idsrl.records import Records
 from idsrl.resources import (
     check_memory,
     resolve_device,
-    resolve_matmul_dtype,
     set_threads,
     warn_if_cpu_shared,
 )
 from idsrl.runstate import EpisodeState, RunState
+from idsrl.seeding import seed_globals
 
 DRAIN_EVERY = 1000  # host sync of the learner's running sums, and the non-finite check
 
@@ -68,6 +68,8 @@ class Trainer:
         # config.json and the checkpoints record the precision actually used, never "auto".
         dtype = resolve_matmul_dtype(config.matmul_dtype, self.device)
         self.config = config = dataclasses.replace(config, matmul_dtype=dtype)  # type: ignore[arg-type]
+        self.precision_mode = precision_mode(dtype, self.device)  # what config.json records
+        announce_precision(self.precision_mode, self.device)
         set_threads(config)
         warn_if_cpu_shared(config, self.device)
         self.run_dir = None if config.out is None else Path(config.out)
@@ -77,12 +79,12 @@ class Trainer:
         assert isinstance(self.env.action_space, gym.spaces.Box)
         self.scaler = ActionScaler(self.env.action_space)
         check_memory(config, obs_dim, act_dim, self.device)
-        _seed_everything(config.seed)
+        seed_globals(config.seed)
         self.learner = EnsembleLearner(config, obs_dim, act_dim, self.device)
         assert config.num_members is not None and config.bootstrap_prob is not None
         self.buffer = ReplayBuffer(
             config.buffer_size, obs_dim, act_dim, config.num_members, config.bootstrap_prob,
-            self.device, seed=config.seed + 2,
+            self.device, seed=config.seed,
         )  # fmt: skip
         self.run = RunState(config, self.env, self.learner, self.buffer)
         if resume:
@@ -218,9 +220,3 @@ class Trainer:
         if self.run_dir is not None and not self.run.at_checkpoint():
             self.save_checkpoint()
         raise interruption(signum, self.run, self.run_dir)
-
-
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
