@@ -5,6 +5,10 @@ Prints Markdown.
     python scripts/learning_check.py --a docs/results/bf16/fp32-s* --b docs/results/bf16/bf16-s* \
         --labels float32 bfloat16 --plot docs/results/bf16/curves.png
 
+``--brief`` prints only one table of chosen ``--statistics`` (for the generated tables of the
+docs, ``idsrl docs-tables``), with one ``--task NAME --a ... --b ...`` per task to put several
+tasks in one table. Every ± is the sample std over the runs (ddof = 1).
+
 The default rule (issue 11): B may replace A when the 95% interval of ``B - A`` includes 0
 for both return statistics and B's point estimate is not more than 10% below A's.
 """
@@ -26,6 +30,11 @@ LATE_FROM = 0.8
 LATE = "mean return, last 20% of steps"
 """Mean of the evaluations at steps >= 80% of the run's last (80K-100K of 100K: five): less
 noisy than the single final evaluation, which moves by ~1000 between evaluations on Hopper."""
+
+
+#: The statistics of one run that :func:`summary` computes, in its order.
+STATISTICS = ("steps", *RULE_STATISTICS, LATE, "final q_mean", "final q_std", "mean q_mean",
+              "final utd", "env-steps/s (mean of rows)")  # fmt: skip
 
 
 def read_rows(run: Path) -> list[dict[str, float]]:
@@ -54,21 +63,122 @@ def summary(rows: list[dict[str, float]]) -> dict[str, float]:
     }
 
 
+def spread(values: list[float], digits: int) -> str:
+    """``mean ± std`` of the runs' values: the sample std (ddof = 1), the project's one spread
+    convention; one run shows its value alone."""
+    mean = f"{statistics.fmean(values):.{digits}f}"
+    return mean if len(values) < 2 else f"{mean} ± {statistics.stdev(values):.{digits}f}"
+
+
+def compared(a_runs: list[Path], b_runs: list[Path]) -> tuple[list[dict[str, float]], list[
+        dict[str, float]], list[dict[str, float]], int | None]:  # fmt: skip
+    """Each run's summary over the evaluation steps all runs of both groups share, and how many
+    those are when some run has others (None when all runs have the same steps)."""
+    tables = {run: read_rows(run) for run in [*a_runs, *b_runs]}
+    common = set.intersection(*({r["step"] for r in rows} for rows in tables.values()))
+    shared = len(common) if any(len(rows) != len(common) for rows in tables.values()) else None
+    tables = {run: [r for r in rows if r["step"] in common] for run, rows in tables.items()}
+    a, b = [summary(tables[r]) for r in a_runs], [summary(tables[r]) for r in b_runs]
+    return a, b, [*a, *b], shared
+
+
+def brief(args: argparse.Namespace) -> None:
+    """One table of the chosen statistics, one row per statistic and pair of groups (task)."""
+    la, lb = args.labels
+    d = args.digits
+    pairs = [compared(a, b) for a, b in zip(args.a, args.b, strict=True)]
+    tasks = args.task or []
+    ns_a = {len(a) for a, _, _, _ in pairs}
+    ns_b = {len(b) for _, b, _, _ in pairs}
+    head_a = f"{la} (n = {ns_a.pop()})" if len(ns_a) == 1 else la
+    head_b = f"{lb} (n = {ns_b.pop()})" if len(ns_b) == 1 else lb
+    header = ["statistic", *(["task"] if tasks else []), head_a, head_b,
+              f"{lb} − {la} [95% CI]", *([f"{lb} / {la}"] if args.ratio else [])]  # fmt: skip
+    print("| " + " | ".join(header) + " |")
+    print("|---" * (1 + bool(tasks)) + "|---:" * (len(header) - 1 - bool(tasks)) + "|")
+    notes = []
+    for i, (a, b, _, shared) in enumerate(pairs):
+        task = [tasks[i]] if tasks else []
+        if shared is not None:
+            notes.append(f"{' '.join(task) or 'these runs'}: only the {shared} evaluation "
+                         "steps all runs share are compared.")  # fmt: skip
+        for key in args.statistics:
+            xa, xb = [s[key] for s in a], [s[key] for s in b]
+            if any(math.isnan(x) for x in (*xa, *xb)):
+                cells = ["not logged by every run"] + [""] * (len(header) - 2 - len(task))
+                print("| " + " | ".join([key, *task, *cells]) + " |")
+                continue
+            diff, low, high = bootstrap_mean_difference(xa, xb)
+            ca, cb = spread(xa, d), spread(xb, d)
+            if len(ns_a | {len(a)}) > 1 or len(ns_b | {len(b)}) > 1:
+                ca, cb = f"{ca} (n = {len(xa)})", f"{cb} (n = {len(xb)})"
+            row = [key, *task, ca, cb, f"{diff:+.{d}f} [{low:+.{d}f}, {high:+.{d}f}]"]
+            if args.ratio:
+                ma = statistics.fmean(xa)
+                row.append(f"{statistics.fmean(xb) / ma:.3f}" if ma else "n/a")
+            print("| " + " | ".join(row) + " |")
+    print()
+    print(f"mean ± std over the runs (the sample std, ddof = 1); {lb} − {la}: the difference of "
+          "the means and its 95% percentile bootstrap interval (10,000 resamples of the runs "
+          "of each group, seed 0)." + "".join(" " + n for n in notes))  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--a", nargs="+", type=Path, required=True, help="run dirs of group A")
-    parser.add_argument("--b", nargs="+", type=Path, required=True, help="run dirs of group B")
+    parser.add_argument(
+        "--a",
+        nargs="+",
+        type=Path,
+        action="append",
+        required=True,
+        help="run dirs of group A (with --brief: once per --task)",
+    )
+    parser.add_argument("--b", nargs="+", type=Path, action="append", required=True,
+                        help="run dirs of group B (with --brief: once per --task)")  # fmt: skip
     parser.add_argument("--labels", nargs=2, default=["A", "B"])
     parser.add_argument("--plot", type=Path, help="also write the two curves (idsrl plot)")
     parser.add_argument("--title", help="the plot's title (default: 'A vs B' from --labels)")
+    parser.add_argument(
+        "--brief",
+        action="store_true",
+        help="print only one table of --statistics, mean ± std of each group "
+        "and B − A with its interval (no per-run table, no rule)",
+    )
+    parser.add_argument(
+        "--statistics",
+        nargs="+",
+        metavar="NAME",
+        default=[*RULE_STATISTICS, LATE],
+        help="--brief: the statistics to show, in order, from: " + "; ".join(STATISTICS),
+    )
+    parser.add_argument(
+        "--task",
+        action="append",
+        help="--brief: name of the task of the next --a/--b pair; give one "
+        "--task, --a and --b per task to put several tasks in one table",
+    )
+    parser.add_argument("--ratio", action="store_true", help="--brief: add a B / A column")
+    parser.add_argument("--digits", type=int, default=1, help="--brief: decimals")
     args = parser.parse_args()
+    if len(args.a) != len(args.b):
+        parser.error("give as many --a as --b")
+    if args.task and len(args.task) != len(args.a):
+        parser.error("give one --task per --a/--b pair")
+    unknown = [name for name in args.statistics if name not in STATISTICS]
+    if unknown:
+        parser.error(f"unknown statistic {unknown[0]!r}; known: {'; '.join(STATISTICS)}")
+    if args.brief:
+        if args.plot is not None:
+            parser.error("--brief prints a table only: drop --plot")
+        brief(args)
+        return
+    if len(args.a) > 1 or args.task:
+        parser.error("several --a/--b pairs (--task) need --brief")
+    args.a, args.b = args.a[0], args.b[0]
     la, lb = args.labels
-    tables = {run: read_rows(run) for run in [*args.a, *args.b]}
-    common = set.intersection(*({r["step"] for r in rows} for rows in tables.values()))
-    if any(len(rows) != len(common) for rows in tables.values()):
-        print(f"(only the {len(common)} evaluation steps all runs share are compared)\n")
-    tables = {run: [r for r in rows if r["step"] in common] for run, rows in tables.items()}
-    a, b = [summary(tables[r]) for r in args.a], [summary(tables[r]) for r in args.b]
+    a, b, _, shared = compared(args.a, args.b)
+    if shared is not None:
+        print(f"(only the {shared} evaluation steps all runs share are compared)\n")
     print(f"| run | {' | '.join(a[0])} |")
     print("|---" * (len(a[0]) + 1) + "|")
     for label, runs, stats in ((la, args.a, a), (lb, args.b, b)):
@@ -86,13 +196,13 @@ def main() -> None:
             continue
         diff, low, high = bootstrap_mean_difference(xa, xb)
         ma, mb = statistics.fmean(xa), statistics.fmean(xb)
-        sa = statistics.stdev(xa) if len(xa) > 1 else 0.0
-        sb = statistics.stdev(xb) if len(xb) > 1 else 0.0
         ratio = mb / ma if ma else float("nan")
-        print(f"| {key} | {ma:.1f} ± {sa:.1f} | {mb:.1f} ± {sb:.1f} | {diff:+.1f} "
+        print(f"| {key} | {spread(xa, 1)} | {spread(xb, 1)} | {diff:+.1f} "
               f"| [{low:+.1f}, {high:+.1f}] | {ratio:.3f} |")  # fmt: skip
         if key in RULE_STATISTICS:
             verdict.append(low <= 0 <= high and ratio >= 0.9)
+    print()
+    print("(mean ± std over the runs: the sample std, ddof = 1)")
     print()
     print(f"replacement rule ({lb} may replace {la}: interval includes 0 and {lb} >= 90% of {la}, "
           "both return statistics): "

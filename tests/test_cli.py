@@ -104,7 +104,8 @@ def test_plot_aggregates_seeds(tmp_path: Path, capsys: pytest.CaptureFixture[str
     values = [v for _, _, _, v in loaded]
     assert curve.runs == 2 and curve.steps.tolist() == [60.0, 120.0]
     assert curve.mean[-1] == pytest.approx((values[0][-1] + values[1][-1]) / 2)
-    assert curve.std[-1] == pytest.approx(abs(values[0][-1] - values[1][-1]) / 2)
+    # the sample std (ddof 1) of two values: their distance over sqrt(2)
+    assert curve.std[-1] == pytest.approx(abs(values[0][-1] - values[1][-1]) / 2**0.5)
     png = tmp_path / "curves.png"
     assert main(["plot", "--runs", *runs, "--out", str(png)]) == 0
     assert png.stat().st_size > 1000

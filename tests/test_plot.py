@@ -63,7 +63,9 @@ def test_runs_of_several_tasks_get_the_figure_1_grid(tmp_path: Path) -> None:
         ("Walker2d-v5-sparse0.9", "sac"),
     ]  # fmt: skip
     ids = by_panel[("Hopper-v5", "ids")]
-    assert ids.runs == 2 and ids.mean.tolist() == [2.0, 4.0] and ids.std.tolist() == [1.0, 1.0]
+    # Two runs, 1 and 3 then 3 and 5: mean 2 and 4; sample std (ddof 1) sqrt(2) at both steps.
+    assert ids.runs == 2 and ids.mean.tolist() == [2.0, 4.0]
+    assert ids.std.tolist() == pytest.approx([2**0.5, 2**0.5])
     (axes,) = saved
     assert axes.shape == (2, 2)  # dense row, sparse row; Walker2d, Hopper
     titles = [[ax.get_title() for ax in row] for row in axes]

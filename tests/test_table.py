@@ -75,24 +75,29 @@ def runs_of(root: Path) -> list[Path]:
     return sorted(p.parent for p in root.rglob("config.json"))
 
 
-# ids dense at 50K: 100, 110, 120 -> mean 110, std sqrt(200/3) = 8.165; at 100K: 200, 210, 220.
+# std is the sample std (ddof 1): sqrt(sum of squared deviations / (n - 1)).
+# ids dense at 50K: 100, 110, 120 -> mean 110, std sqrt(200/2) = 10; at 100K: 200, 210, 220.
 # Its AUC: a straight line's mean over 25K..100K is its value at 62.5K: 125, 135, 145.
-# sac dense at 50K: 50, 55 -> 52.5 ± 2.5; at 100K: 100, 105; AUC at 62.5K: 62.5, 67.5.
-# ids sparse at 50K: 40, 20 -> 30 ± 10; at 100K: 40, 60 -> 50 ± 10; at 150K: seed 0 only.
+# sac dense at 50K: 50, 55 -> 52.5 ± sqrt(12.5) = 3.536; at 100K: 100, 105; AUC at 62.5K:
+# 62.5, 67.5 (two values a apart: std a / sqrt(2)).
+# ids sparse at 50K: 40, 20 -> 30 ± 14.142; at 100K: 40, 60 -> 50 ± 14.142; at 150K: seed 0
+# only (one value: no std).
 # ids sparse AUC, seed 0: (20 * 40K + 40 * 50K + 80 * 50K) / 140K = 6.8M / 140K = 48.571
 #                 seed 1: (10 * 40K + 40 * 50K) / 90K = 2.4M / 90K = 26.667
-#   -> mean 37.619, std 10.952 (the mean of the points would give 50 for seed 0).
+#   -> mean 37.619, std 21.905 / sqrt(2) = 15.489 (the mean of the points would give 50 for
+#   seed 0).
 EXPECTED = "\n".join(
     [
         "| algo | Hopper-v5 @50K | Hopper-v5 @100K | Hopper-v5 AUC | "
         f"{SPARSE} @50K | {SPARSE} @100K | {SPARSE} @150K | {SPARSE} AUC |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
-        "| ids | 110.0 ± 8.2 (n=3) | 210.0 ± 8.2 (n=3) | 135.0 ± 8.2 (n=3) | "
-        "30.0 ± 10.0 (n=2) | 50.0 ± 10.0 (n=2) | 120.0 ± 0.0 (n=1) | 37.6 ± 11.0 (n=2) |",
-        "| sac | 52.5 ± 2.5 (n=2) | 102.5 ± 2.5 (n=2) | 65.0 ± 2.5 (n=2) | — | — | — | — |",
+        "| ids | 110.0 ± 10.0 (n=3) | 210.0 ± 10.0 (n=3) | 135.0 ± 10.0 (n=3) | "
+        "30.0 ± 14.1 (n=2) | 50.0 ± 14.1 (n=2) | 120.0 (n=1) | 37.6 ± 15.5 (n=2) |",
+        "| sac | 52.5 ± 3.5 (n=2) | 102.5 ± 3.5 (n=2) | 65.0 ± 3.5 (n=2) | — | — | — | — |",
         "",
         "Cells: mean ± std (n=runs) of eval_return_mean over the runs of each row and task; "
-        "std is the population std (ddof=0).",
+        "std is the sample std over the runs (ddof = 1), and a cell of one run shows its value "
+        "alone.",
         "",
         "AUC: mean of the curve over training (trapezoid rule), each run from its first to its "
         "last evaluation step, then mean ± std over the runs.",
@@ -126,7 +131,7 @@ def test_last_common_step_is_a_default_column(tmp_path: Path) -> None:
     write_run(tmp_path, "sac", 1, {30_000: 3, 60_000: 4})
     table = build_table(TableArgs(runs=[tmp_path], auc=False))
     assert table.splitlines()[0] == "| algo | Hopper-v5 @60K |"
-    assert table.splitlines()[2] == "| sac | 3.0 ± 1.0 (n=2) |"
+    assert table.splitlines()[2] == "| sac | 3.0 ± 1.4 (n=2) |"  # 2, 4: sqrt(2)
     assert "n varies" not in table
     assert "AUC" not in table
 
@@ -137,15 +142,15 @@ def test_requested_steps(grid: Path) -> None:
         f"| algo | Hopper-v5 @25K | Hopper-v5 @75K | {SPARSE} @25K | {SPARSE} @75K |"
     )
     # ids dense at 25K: 50, 60, 70; at 75K: 150, 160, 170. No sparse run logged either step.
-    assert table[2] == "| ids | 60.0 ± 8.2 (n=3) | 160.0 ± 8.2 (n=3) | — | — |"
-    assert table[3] == "| sac | 27.5 ± 2.5 (n=2) | 77.5 ± 2.5 (n=2) | — | — |"
+    assert table[2] == "| ids | 60.0 ± 10.0 (n=3) | 160.0 ± 10.0 (n=3) | — | — |"
+    assert table[3] == "| sac | 27.5 ± 3.5 (n=2) | 77.5 ± 3.5 (n=2) | — | — |"
 
 
 def test_no_footnote_when_n_is_the_same_everywhere(grid: Path) -> None:
     table = build_table(TableArgs(runs=[grid / "Hopper-v5"]))
     assert "n varies" not in table
     assert "AUC: mean of the curve over training (trapezoid rule)" in table
-    assert table.splitlines()[2].endswith("| 135.0 ± 8.2 (n=3) |")
+    assert table.splitlines()[2].endswith("| 135.0 ± 10.0 (n=3) |")
 
 
 def test_tasks_dense_first_then_by_name(tmp_path: Path) -> None:
@@ -155,7 +160,7 @@ def test_tasks_dense_first_then_by_name(tmp_path: Path) -> None:
     write_run(tmp_path / "thr", "sac", 0, {50_000: 4}, env="Ant-v5", sparse_threshold=1.0)
     header = build_table(TableArgs(runs=[tmp_path], auc=False)).splitlines()[0]
     assert header == (
-        "| algo | Hopper-v5 @50K | Walker2d-v5 @50K | Ant-v5-sparse @50K | Ant-v5-sparse0.9 @50K |"
+        "| algo | Hopper-v5 @50K | Walker2d-v5 @50K | Ant-v5-sparse0.9 @50K | Ant-v5-tau1 @50K |"
     )
 
 
@@ -170,7 +175,11 @@ def test_task_names() -> None:
         "Hopper-v5-sparse0.9"
     )
     assert task_name({"env": "Hopper-v5", "sparsity": None, "sparse_threshold": 2.0}) == (
-        "Hopper-v5-sparse"
+        "Hopper-v5-tau2"
+    )
+    # Two explicit thresholds are two tasks (4 significant digits name them).
+    assert task_name({"env": "Hopper-v5", "sparsity": None, "sparse_threshold": 2.0963801}) == (
+        "Hopper-v5-tau2.096"
     )
 
 
@@ -193,8 +202,8 @@ def test_group_by_non_string_fields_sort_by_value(tmp_path: Path) -> None:
     lines = table.splitlines()
     assert lines[0] == "| algo ids_eta | Hopper-v5 @50K |"
     assert lines[2:4] == [
-        "| ids ids_eta=2 | 5.0 ± 0.0 (n=1) |",
-        "| ids ids_eta=10 | 7.0 ± 0.0 (n=1) |",
+        "| ids ids_eta=2 | 5.0 (n=1) |",
+        "| ids ids_eta=10 | 7.0 (n=1) |",
     ]
 
 
@@ -202,10 +211,9 @@ def test_nan_values_count_as_missing(tmp_path: Path) -> None:
     write_run(tmp_path, "sac", 0, {50_000: float("nan"), 100_000: 4})
     write_run(tmp_path, "sac", 1, {50_000: 3, 100_000: 7})
     table = build_table(TableArgs(runs=[tmp_path]))
-    # AUC of seed 0 is over its one finite point (4); seed 1: (3 + 7) / 2 = 5.
-    assert table.splitlines()[2] == (
-        "| sac | 3.0 ± 0.0 (n=1) | 5.5 ± 1.5 (n=2) | 4.5 ± 0.5 (n=2) |"
-    )
+    # AUC of seed 0 is over its one finite point (4); seed 1: (3 + 7) / 2 = 5. Sample std of
+    # 4 and 7: 3 / sqrt(2) = 2.121; of 4 and 5: 0.707.
+    assert table.splitlines()[2] == "| sac | 3.0 (n=1) | 5.5 ± 2.1 (n=2) | 4.5 ± 0.7 (n=2) |"
     assert "n varies: runs differ in length (sac on Hopper-v5)" in table
 
 
@@ -266,6 +274,105 @@ def test_string_fields_other_than_algo_env_dtype_say_which_field_they_are(tmp_pa
         TableArgs(runs=[tmp_path], group_by=("algo", "matmul_dtype", "ids_scale"), auc=False)
     )
     assert table.splitlines()[2:4] == [
-        "| ids bfloat16 ids_scale=none | 3.0 ± 0.0 (n=1) |",
-        "| ids bfloat16 ids_scale=sigma | 4.0 ± 0.0 (n=1) |",
+        "| ids bfloat16 ids_scale=none | 3.0 (n=1) |",
+        "| ids bfloat16 ids_scale=sigma | 4.0 (n=1) |",
+    ]
+
+
+def test_final_layout_each_runs_value_in_seed_order(grid: Path) -> None:
+    # The final value of each run: ids dense 200, 210, 220 (mean 210, std 10); sac 100, 105;
+    # ids sparse: seed 0 ends at 150K (120), seed 1 at 100K (60): 90 ± 42.4 (60 / sqrt(2)).
+    table = build_table(TableArgs(runs=[grid], layout="final", digits=0))
+    assert table.splitlines() == [
+        "| algo | dense Hopper-v5 | sparse Hopper-v5 (0.9) |",
+        "|---|---:|---:|",
+        "| ids | 210 ± 10 (200, 210, 220) | 90 ± 42 (120, 60) |",
+        "| sac | 102 ± 4 (100, 105) | — |",  # 102.5 rounds half to even
+        "",
+        "Cells: each run's final eval_return_mean (its last evaluation, at steps 100K, 150K), "
+        "mean ± std over the runs of each row and task, then each run's value in seed order; "
+        "std is the sample std over the runs (ddof = 1), and a cell of one run shows its value "
+        "alone.",
+    ]
+    # Seed order is by number (seed 10 after seed 2), a lone run shows its value alone, and
+    # --rename names rows and tasks.
+    write_run(grid, "sac", 10, linear(1, 50, QUARTERS), sparsity=0.9)
+    write_run(grid, "sac", 2, linear(1, 0, QUARTERS), sparsity=0.9)
+    write_run(grid, "redq", 0, linear(1, 0, QUARTERS))
+    table = build_table(
+        TableArgs(runs=[grid], layout="final", digits=1, notes=False,
+                  rename=("sac", "SAC", "sparse Hopper-v5 (0.9)", "sparse"))
+    )  # fmt: skip
+    assert table.splitlines() == [
+        "| algo | dense Hopper-v5 | sparse |",
+        "|---|---:|---:|",
+        "| ids | 210.0 ± 10.0 (200.0, 210.0, 220.0) | 90.0 ± 42.4 (120.0, 60.0) |",
+        "| redq | 100.0 (n=1) | — |",
+        "| SAC | 102.5 ± 3.5 (100.0, 105.0) | 125.0 ± 35.4 (100.0, 150.0) |",
+    ]
+
+
+def test_runs_layout_one_row_per_run(tmp_path: Path) -> None:
+    write_run(tmp_path, "sac", 1, {5000: 1.25, 10_000: 3.5}, sparsity=0.9)
+    write_run(tmp_path, "sac", 0, {5000: 2.0, 10_000: 4.0}, sparsity=0.9)
+    write_run(tmp_path / "probe", "sac", 0, {5000: 0.0}, sparse_threshold=2.0963801)
+    table = build_table(TableArgs(runs=[tmp_path], layout="runs", digits=1))
+    assert table.splitlines() == [
+        "| task | algo | seed | 5K | 10K |",
+        "|---|---|---|---:|---:|",
+        "| Hopper-v5-sparse0.9 | sac | 0 | 2.0 | 4.0 |",
+        "| Hopper-v5-sparse0.9 | sac | 1 | 1.2 | 3.5 |",  # 1.25 rounds half to even
+        "| Hopper-v5-tau2.096 | sac | 0 | 0.0 | — |",
+        "",
+        "Cells: each run's eval_return_mean at each evaluation step.",
+    ]
+    # A second metric in brackets; one task: no task column; chosen steps.
+    table = build_table(
+        TableArgs(runs=[tmp_path / "Hopper-v5-sparse0.9"], layout="runs", also="utd",
+                  steps=(10_000,), digits=0, rename=("sac", "SAC"))
+    )  # fmt: skip
+    assert table.splitlines()[:4] == [
+        "| algo | seed | 10K |",
+        "|---|---|---:|",
+        "| SAC | 0 | 4 (1) |",
+        "| SAC | 1 | 4 (1) |",  # 3.5 rounds half to even
+    ]
+    assert table.splitlines()[5] == (
+        "Cells: each run's eval_return_mean (utd in brackets) on Hopper-v5-sparse0.9 at each "
+        "evaluation step."
+    )
+
+
+def test_layout_options_refused_where_they_do_not_apply(grid: Path) -> None:
+    with pytest.raises(ConfigError, match="--also is for --layout runs"):
+        build_table(TableArgs(runs=[grid], also="utd"))
+    with pytest.raises(ConfigError, match="drop --steps"):
+        build_table(TableArgs(runs=[grid], layout="final", steps=(50_000,)))
+    with pytest.raises(ConfigError, match="OLD NEW pairs"):
+        build_table(TableArgs(runs=[grid], rename=("sac",)))
+    with pytest.raises(ConfigError, match="--rename 'td3': no row or task of that name"):
+        build_table(TableArgs(runs=[grid], rename=("td3", "TD3")))
+    with pytest.raises(ConfigError, match="--digits"):
+        build_table(TableArgs(runs=[grid], digits=-1))
+
+
+def test_group_by_what_ran_precision_mode_and_cpu(tmp_path: Path) -> None:
+    """config.json's record of what ran names rows too; a run from before the record says
+    so rather than guessing."""
+    for seed, (mode, model, value) in enumerate(
+        [("bf16-explicit", "AMD EPYC", 1.0), ("bf16-implicit", "Xeon", 3.0), (None, None, 5.0)]
+    ):
+        run = write_run(tmp_path, "ids", seed, {50_000: value}, matmul_dtype="bfloat16")
+        if mode is not None:
+            record = json.loads((run / "config.json").read_text())
+            record["precision_mode"] = mode
+            record["hardware"] = {"device": "cpu", "cpu": {"model": model}, "torch_threads": 1}
+            (run / "config.json").write_text(json.dumps(record))
+    table = build_table(TableArgs(runs=[tmp_path], group_by=("precision_mode", "cpu"),
+                                  auc=False))  # fmt: skip
+    rows = sorted(table.splitlines()[2:5])
+    assert rows == [
+        "| bf16-explicit AMD EPYC | 1.0 (n=1) |",
+        "| bf16-implicit Xeon | 3.0 (n=1) |",
+        "| bf16-unrecorded unrecorded | 5.0 (n=1) |",
     ]

@@ -1,5 +1,5 @@
-"""``idsrl`` command line: train, evaluate, calibrate, plot, table, sweep, bench. Flags come
-from the dataclasses."""
+"""``idsrl`` command line: train, evaluate, calibrate, plot, table, sweep, bench, docs-tables.
+Flags come from the dataclasses."""
 
 from __future__ import annotations
 
@@ -198,6 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             return _train(cmd)
         from idsrl.bench import BenchArgs, run_bench
+        from idsrl.docs_tables import DocsTablesArgs, run_docs_tables
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
         from idsrl.plot import PlotArgs, plot_curves
         from idsrl.sweep import SweepArgs, run_sweep
@@ -212,6 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "table": (TableArgs, run_table),
             "sweep": (SweepArgs, run_sweep),
             "bench": (BenchArgs, run_bench),
+            "docs-tables": (DocsTablesArgs, run_docs_tables),
         }
         chosen = tyro.extras.subcommand_cli_from_dict(
             {name: kind for name, (kind, _) in commands.items()},

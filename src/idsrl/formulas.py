@@ -1,8 +1,9 @@
 """Every formula of the SPEC as one plain function of tensors.
 
-Equation numbers refer to the paper (Chen et al., ICASSP 2022, ``shared/paper.md``); section
-numbers to ``shared/SPEC.md``. Shapes use ``E`` for the ensemble axis (members or critics),
-``K`` for candidate actions, ``N`` for members and ``B`` for the batch.
+Equation numbers refer to the paper (Chen et al., ICASSP 2022) and section numbers to the
+specification, ``docs/spec.md``, which numbers its equations as the paper does. Shapes use
+``E`` for the ensemble axis (members or critics), ``K`` for candidate actions, ``N`` for
+members and ``B`` for the batch.
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """Learning curves like the paper's Figure 1: mean and std across seeds, one line per group.
 
+The band is ±1 sample standard deviation over the runs of a group (ddof = 1, as every table
+of the project: :mod:`idsrl.table`); a group of one run has no band.
+
 Runs of one task share one panel. Runs of several tasks get the Figure 1 layout
 (``--layout auto`` or ``grid``): one column per environment, in the order the runs name them,
 the dense task's panel above the sparse one's, one colour per group in every panel and one
@@ -20,11 +23,13 @@ from typing import Any, Literal
 import numpy as np
 
 from idsrl.errors import ConfigError
+from idsrl.records import run_fields
 
 
 @dataclass
 class PlotArgs:
-    """Plot learning curves of one or more runs (mean ± std over the runs of each group)."""
+    """Plot learning curves of one or more runs: the mean over the runs of each group and a
+    ±1 std band (the sample std over the runs, ddof = 1)."""
 
     runs: list[Path] = field(default_factory=list)
     """Run directories (each with metrics.csv and config.json)."""
@@ -36,8 +41,11 @@ class PlotArgs:
     """Figure title (default: the env id)."""
     group_by: tuple[str, ...] = ("algo",)
     """config.json fields whose values name a group (one line each), e.g. 'algo
-    matmul_dtype' to compare precisions; a non-string value shows as 'field=value'
-    (ids_eta=10), and a sparse run's label gets ' (sparse)' in a single panel."""
+    precision_mode' to compare precisions as they ran (float32, bf16-implicit,
+    bf16-explicit), or 'algo cpu' to compare machines; beside the config's own fields:
+    precision_mode, cpu and torch_threads (idsrl.records.RECORD_FIELDS). A non-string value
+    shows as 'field=value' (ids_eta=10), and a sparse run's label gets ' (sparse)' in a
+    single panel."""
     layout: Literal["auto", "single", "grid"] = "auto"
     """'grid': the Figure 1 layout, one column per env with the dense panel above the sparse
     one; 'single': every curve in one panel; 'auto': grid when the runs span several tasks."""
@@ -74,7 +82,7 @@ def read_run(
     label, env = Path(run_dir).name, "?"
     config_file = Path(run_dir) / "config.json"
     if config_file.is_file():
-        config = json.loads(config_file.read_text())["config"]
+        config = run_fields(json.loads(config_file.read_text()))
         env = config["env"]
         unknown = [k for k in group_by if k not in config]
         if unknown:
@@ -88,7 +96,7 @@ def read_run(
 
 
 #: Fields whose values name themselves in a group label ('ids', 'Hopper-v5', 'bfloat16').
-SELF_NAMING_FIELDS = ("algo", "env", "matmul_dtype")
+SELF_NAMING_FIELDS = ("algo", "env", "matmul_dtype", "precision_mode", "cpu")
 
 
 #: Labels longer than this put the single-panel legend below the axes instead of on them.
@@ -126,7 +134,8 @@ def task_title(env: str, sparsity: str) -> str:
 
 
 def aggregate(runs: list[tuple[str, np.ndarray, np.ndarray]]) -> list[Curve]:
-    """Group runs by label; mean and std (over runs) at the steps all runs of a group share."""
+    """Group runs by label; mean and sample std (ddof = 1; 0 for a group of one run) over
+    the runs, at the steps all runs of a group share."""
     groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
     for label, steps, values in runs:
         groups[label].append((steps, values))
@@ -139,7 +148,8 @@ def aggregate(runs: list[tuple[str, np.ndarray, np.ndarray]]) -> list[Curve]:
         table = np.array(
             [[values[steps.tolist().index(s)] for s in grid] for steps, values in members]
         )
-        curves.append(Curve(label, grid, table.mean(0), table.std(0), len(members)))
+        std = table.std(0, ddof=1) if len(members) > 1 else np.zeros(len(grid))
+        curves.append(Curve(label, grid, table.mean(0), std, len(members)))
     return curves
 
 

@@ -174,6 +174,28 @@ def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
     atomic_write_bytes(path, json.dumps(record, indent=2).encode())
 
 
+#: Fields of config.json's record, beside the config's own, that name a group in ``idsrl
+#: table`` and ``idsrl plot`` (``--group-by precision_mode``, ``--group-by cpu``).
+RECORD_FIELDS = ("precision_mode", "cpu", "torch_threads")
+
+
+def run_fields(record: Mapping[str, Any]) -> dict[str, Any]:
+    """A config.json record as one flat mapping to group runs by: the config's fields, and
+    :data:`RECORD_FIELDS` of what ran: ``precision_mode``, ``cpu`` (the CPU's model, or the
+    CUDA device's name) and ``torch_threads``. Runs written before these were recorded say
+    ``float32`` where their config does (nothing else could have run), else
+    ``bf16-unrecorded``, and ``unrecorded`` for the machine."""
+    config = dict(record["config"])
+    hardware = record.get("hardware") or {}
+    mode = record.get("precision_mode")
+    if mode is None:
+        mode = "float32" if config.get("matmul_dtype") == "float32" else "bf16-unrecorded"
+    cuda = hardware.get("cuda") or {}
+    cpu = cuda.get("name") or (hardware.get("cpu") or {}).get("model") or "unrecorded"
+    threads = hardware.get("torch_threads", "unrecorded")
+    return {**config, "precision_mode": mode, "cpu": cpu, "torch_threads": threads}
+
+
 def _last_step(run_dir: Path) -> int:
     """The step of metrics.csv's last row (0 without one)."""
     try:

@@ -71,6 +71,7 @@ from idsrl.evaluation import (
     metrics_row,
 )
 from idsrl.io import atomic_write_bytes, run_lock
+from idsrl.precision import hardware_record
 from idsrl.records import METRIC_FIELDS, CsvSink
 from idsrl.resources import resolve_device, set_threads, warn_if_cpu_shared
 
@@ -256,6 +257,8 @@ def _write_config(
         "env": env_record(c.env, c.env_kwargs, c.sparse_threshold, c.sparsity),
         "versions": {"torch": torch.__version__, "numpy": np.__version__},
         "device": str(device),
+        "precision_mode": "float32",  # SB3 computes in float32
+        "hardware": hardware_record(device),
     }
     atomic_write_bytes(run_dir / "config.json", json.dumps(record, indent=2).encode())
 

@@ -1,20 +1,35 @@
 """Markdown tables of learning results: ``idsrl table RUNS...``.
 
-The table has one row per group of runs (by default per algorithm; ``group_by`` names the
-config.json fields whose values name a row, as in :mod:`idsrl.plot`) and one group of columns
-per task. A task is the env id, with ``-sparse<s>`` appended when the run's ``sparsity`` is set
-and non-zero, or ``-sparse`` when only ``sparse_threshold`` is set: the names the sweep gives
-its directories (``Hopper-v5``, ``Hopper-v5-sparse0.9``). Dense tasks come first, then sparse
-ones, each sorted by name.
+Every table has one group of columns per task. A task is the env id, with ``-sparse<s>``
+appended when the run's ``sparsity`` is set and non-zero, or ``-tau<threshold>`` when only
+``sparse_threshold`` is set (``Hopper-v5``, ``Hopper-v5-sparse0.9``, ``Hopper-v5-tau2.096``):
+the names the sweep gives its directories, for the tasks a sweep runs. Dense tasks come
+first, then sparse ones, each sorted by name. Rows are groups of runs (by default per
+algorithm; ``group_by`` names the config.json fields whose values name a row, as in
+:mod:`idsrl.plot`), or single runs with ``layout="runs"``.
 
-Within a task, a column per reported evaluation step (``Hopper-v5 @50K``) and, unless
-``auc=False``, an ``AUC`` column. A cell is ``mean ± std (n=k)`` of the metric over the ``k``
-runs (seeds) of that row and task that have that step in their metrics.csv; std is the
-population std (ddof=0, as the plots use) and both are rounded to one decimal. A row with no
-run of a task at a step shows ``—``. By default the reported steps of a task are every
-multiple of 50,000 that some run of the task logged, plus each row's last common step (the
-last step all of its runs logged). Runs of one row and task may differ in length; each step
-cell then averages only the runs that reached it, so ``n`` varies, and a footnote says so.
+**The spread convention.** Every ``±`` of the project's tables and plots is the sample
+standard deviation over the runs (seeds), ddof = 1; a cell of one run shows its value
+alone (one value has no sample std).
+
+Three layouts:
+
+``steps`` (the default): within a task, a column per reported evaluation step
+(``Hopper-v5 @50K``) and, unless ``auc=False``, an ``AUC`` column. A cell is
+``mean ± std (n=k)`` of the metric over the ``k`` runs (seeds) of that row and task that have
+that step in their metrics.csv, both rounded to ``digits`` decimals. A row with no run of a
+task at a step shows ``—``. By default the reported steps of a task are every multiple of
+50,000 that some run of the task logged, plus each row's last common step (the last step all
+of its runs logged). Runs of one row and task may differ in length; each step cell then
+averages only the runs that reached it, so ``n`` varies, and a footnote says so.
+
+``final``: one column per task (``dense Hopper-v5``, ``sparse Hopper-v5 (0.9)``), each cell
+the final value of the metric (each run's last evaluation) as ``mean ± std (v0, v1, ...)``,
+the runs' own values in seed order in brackets.
+
+``runs``: one row per run (its group, its seed, and its task when there are several), one
+column per evaluation step, each cell the run's value (``also``: a second metric in
+brackets, e.g. the dense return beside a sparse one).
 
 The AUC of one run is the trapezoid-rule mean of its curve: the integral of the metric over
 its evaluation steps, from its first to its last, divided by that span, i.e. the average
@@ -27,11 +42,11 @@ parts the footnotes, which Markdown would otherwise join into one paragraph::
 
     | algo | Hopper-v5 @50K | Hopper-v5 AUC |
     |---|---:|---:|
-    | ids | 110.0 ± 8.2 (n=3) | 135.0 ± 8.2 (n=3) |
-    | sac | 52.5 ± 2.5 (n=2) | 65.0 ± 2.5 (n=2) |
+    | ids | 110.0 ± 10.0 (n=3) | 135.0 ± 10.0 (n=3) |
+    | sac | 52.5 ± 3.5 (n=2) | 65.0 ± 3.5 (n=2) |
 
-    Cells: mean ± std (n=runs) of eval_return_mean over the runs of each row and task; std is
-    the population std (ddof=0).
+    Cells: mean ± std (n=runs) of eval_return_mean over the runs of each row and task; std
+    is the sample std over the runs (ddof = 1), and a cell of one run shows its value alone.
 
     AUC: mean of the curve over training (trapezoid rule), each run from its first to its last
     evaluation step, then mean ± std over the runs.
@@ -46,6 +61,7 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import tyro
@@ -53,28 +69,52 @@ import tyro
 from idsrl.errors import ConfigError
 from idsrl.io import atomic_write_bytes
 from idsrl.plot import _label_part, read_run
+from idsrl.records import run_fields
 
 #: The default reported steps are the multiples of this many environment steps.
 DEFAULT_EVERY = 50_000
 
 MISSING = "—"
 
+#: The footnote every table with a ± carries (the one spread convention of the project).
+SPREAD_NOTE = (
+    "std is the sample std over the runs (ddof = 1), and a cell of one run shows its value alone"
+)
+
 
 @dataclass
 class TableArgs:
-    """Print a Markdown table of mean ± std (n) of a metric, one row per group of runs and
-    one column group per task (env id, with -sparse<s> for sparse runs)."""
+    """Print a Markdown table of a metric of runs, one column group per task (env id, with
+    -sparse<s> for sparse runs): mean ± std (n) per group of runs at chosen steps (the
+    default layout), the final value per group (--layout final) or every run's curve
+    (--layout runs). ± is the sample std over the runs (seeds), ddof = 1."""
 
     runs: tyro.conf.Positional[list[Path]] = field(default_factory=list)
     """Run directories (metrics.csv and config.json); any other folder: every run below it."""
+    layout: Literal["steps", "final", "runs"] = "steps"
+    """'steps': mean ± std (n) per group at each reported step, and the AUC; 'final': per
+    group and task the final value, mean ± std and each run's value in seed order; 'runs':
+    one row per run, one column per evaluation step."""
     steps: tuple[int, ...] = ()
-    """Steps to report (default: the logged multiples of 50000, each row's last common step)."""
+    """Steps to report (default: the logged multiples of 50000, each row's last common step;
+    with --layout runs, every logged step). Not for --layout final."""
     metric: str = "eval_return_mean"
     """metrics.csv column to report (e.g. eval_dense_return_mean)."""
+    also: str | None = None
+    """--layout runs: a second metrics.csv column shown in brackets after each value (e.g.
+    eval_dense_return_mean beside a sparse run's return)."""
     group_by: tuple[str, ...] = ("algo",)
-    """config.json fields naming a row, e.g. 'algo ids_eta' (non-strings show as 'ids_eta=10')."""
+    """config.json fields naming a row, e.g. 'algo ids_eta' (non-strings show as 'ids_eta=10'),
+    or what ran: 'algo precision_mode', 'algo cpu' (idsrl.records.RECORD_FIELDS)."""
     auc: bool = True
-    """Add an AUC column per task: each run's mean over training (trapezoid rule), averaged."""
+    """Add an AUC column per task (--layout steps): each run's mean over training (trapezoid
+    rule), averaged."""
+    digits: int = 1
+    """Decimals of every number in the cells."""
+    rename: tuple[str, ...] = ()
+    """OLD NEW pairs: show the row label or task OLD as NEW (e.g. 'sb3-sac' 'SB3 SAC')."""
+    notes: bool = True
+    """Print the footnotes that say what the cells are."""
     out: Path | None = None
     """Also write the Markdown to this file (atomically)."""
 
@@ -87,19 +127,38 @@ class _Run:
     key: tuple[object, ...]
     label: str
     task: str
+    title: str
     sparse: bool
+    seed: str
     curve: dict[int, float]
+    also: dict[int, float] = field(default_factory=dict)
 
 
 def task_name(config: dict[str, object]) -> str:
-    """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-sparse``."""
+    """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-tau<threshold>``."""
     env = str(config["env"])
     sparsity = config.get("sparsity")
     if isinstance(sparsity, (int, float)) and sparsity:
         return f"{env}-sparse{sparsity:g}"
-    if config.get("sparse_threshold") is not None:
-        return f"{env}-sparse"
+    threshold = config.get("sparse_threshold")
+    if isinstance(threshold, (int, float)):
+        return f"{env}-tau{threshold:.4g}"
+    if threshold is not None:
+        return f"{env}-tau{threshold}"
     return env
+
+
+def task_title(config: dict[str, object]) -> str:
+    """A task as a column of ``--layout final`` names it: ``dense Hopper-v5``, ``sparse
+    Hopper-v5 (0.9)``, ``sparse Hopper-v5 (tau 2.096)``."""
+    env = str(config["env"])
+    sparsity = config.get("sparsity")
+    if isinstance(sparsity, (int, float)) and sparsity:
+        return f"sparse {env} ({sparsity:g})"
+    threshold = config.get("sparse_threshold")
+    if isinstance(threshold, (int, float)):
+        return f"sparse {env} (tau {threshold:.4g})"
+    return f"dense {env}"
 
 
 def format_step(step: int) -> str:
@@ -110,6 +169,28 @@ def format_step(step: int) -> str:
     if step >= 1_000_000 and step % 10_000 == 0:
         return f"{step / 1_000_000:.2f}".rstrip("0").rstrip(".") + "M"
     return f"{step // 1000}K"
+
+
+def sample_std(values: list[float]) -> float:
+    """The sample standard deviation (ddof = 1) of two or more values: the project's one
+    spread convention."""
+    if len(values) < 2:
+        raise ValueError("the sample std needs at least two values")
+    return float(np.std(np.asarray(values, dtype=float), ddof=1))
+
+
+def format_number(value: float, digits: int) -> str:
+    """``value`` rounded to ``digits`` decimals, without a ``-0``."""
+    rounded = round(float(value), digits) + 0.0  # + 0.0: no "-0.0"
+    return f"{rounded:.{max(digits, 0)}f}"
+
+
+def mean_std(values: list[float], digits: int) -> str:
+    """``mean ± std`` (sample std, ddof = 1) of two or more values, or the one value."""
+    mean = format_number(float(np.mean(values)), digits)
+    if len(values) == 1:
+        return mean
+    return f"{mean} ± {format_number(sample_std(values), digits)}"
 
 
 def curve_auc(steps: np.ndarray, values: np.ndarray) -> float:
@@ -151,9 +232,19 @@ def _is_run(path: Path) -> bool:
     return (path / "metrics.csv").is_file() and (path / "config.json").is_file()
 
 
-def _read(path: Path, metric: str, group_by: tuple[str, ...]) -> _Run:
+def _curve(path: Path, metric: str, group_by: tuple[str, ...]) -> dict[int, float]:
     try:
-        config = json.loads((path / "config.json").read_text())["config"]
+        _, _, steps, values = read_run(path, metric, group_by)
+    except ConfigError:
+        raise
+    except (ValueError, KeyError) as exc:
+        raise ConfigError(f"cannot read {metric!r} from {path / 'metrics.csv'} ({exc})") from None
+    return {int(s): float(v) for s, v in zip(steps, values, strict=True) if math.isfinite(v)}
+
+
+def _read(path: Path, metric: str, group_by: tuple[str, ...], also: str | None = None) -> _Run:
+    try:
+        config = run_fields(json.loads((path / "config.json").read_text()))
     except (ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"{path / 'config.json'} is not an idsrl run config ({exc})") from None
     if not isinstance(config, dict) or "env" not in config:
@@ -161,17 +252,14 @@ def _read(path: Path, metric: str, group_by: tuple[str, ...]) -> _Run:
     unknown = [k for k in group_by if k not in config]
     if unknown:
         raise ConfigError(f"unknown group_by field {unknown[0]!r}: not in {path / 'config.json'}")
-    try:
-        _, _, steps, values = read_run(path, metric, group_by)
-    except ConfigError:
-        raise
-    except (ValueError, KeyError) as exc:
-        raise ConfigError(f"cannot read {metric!r} from {path / 'metrics.csv'} ({exc})") from None
-    curve = {int(s): float(v) for s, v in zip(steps, values, strict=True) if math.isfinite(v)}
+    curve = _curve(path, metric, group_by)
     task = task_name(config)
     key = tuple(_sort_key(config[k]) for k in group_by)
     label = " ".join(_label_part(k, config[k]) for k in group_by)
-    return _Run(path, key, label, task, task != config["env"], curve)
+    seed = str(config.get("seed", path.name))
+    extra = _curve(path, also, group_by) if also is not None else {}
+    return _Run(path, key, label, task, task_title(config), task != config["env"], seed, curve,
+                extra)  # fmt: skip
 
 
 def _sort_key(value: object) -> object:
@@ -181,12 +269,26 @@ def _sort_key(value: object) -> object:
     return (1, 0.0, str(value))
 
 
-def _cell(values: list[float]) -> str:
+def _seed_key(seed: str) -> tuple[int, float, str]:
+    try:
+        return (0, float(seed), seed)
+    except ValueError:
+        return (1, 0.0, seed)
+
+
+def _cell(values: list[float], digits: int = 1) -> str:
     if not values:
         return MISSING
-    mean = round(float(np.mean(values)), 1) + 0.0  # + 0.0: no "-0.0"
-    std = round(float(np.std(values)), 1) + 0.0
-    return f"{mean:.1f} ± {std:.1f} (n={len(values)})"
+    return f"{mean_std(values, digits)} (n={len(values)})"
+
+
+def _final_cell(values: list[float], digits: int) -> str:
+    if not values:
+        return MISSING
+    if len(values) == 1:
+        return f"{format_number(values[0], digits)} (n=1)"
+    each = ", ".join(format_number(v, digits) for v in values)
+    return f"{mean_std(values, digits)} ({each})"
 
 
 def _task_steps(groups: dict[str, list[_Run]]) -> list[int]:
@@ -202,52 +304,118 @@ def _task_steps(groups: dict[str, list[_Run]]) -> list[int]:
     return sorted(chosen)
 
 
+def _renames(pairs: tuple[str, ...]) -> dict[str, str]:
+    if len(pairs) % 2:
+        raise ConfigError(f"--rename takes OLD NEW pairs; got {len(pairs)} words")
+    return dict(zip(pairs[::2], pairs[1::2], strict=True))
+
+
 def build_table(args: TableArgs) -> str:
     """The Markdown table (with its footnotes, ending in a newline) of ``args.runs``."""
-    runs = [_read(p, args.metric, tuple(args.group_by)) for p in find_runs(list(args.runs))]
+    if args.digits < 0:
+        raise ConfigError(f"--digits must be >= 0, got {args.digits}")
+    if args.also is not None and args.layout != "runs":
+        raise ConfigError("--also is for --layout runs")
+    if args.steps and args.layout == "final":
+        raise ConfigError("--layout final reports each run's last evaluation: drop --steps")
+    group_by = tuple(args.group_by)
+    runs = [_read(p, args.metric, group_by, args.also) for p in find_runs(list(args.runs))]
     requested = sorted(set(args.steps))
     for step in requested:
         if not any(step in run.curve for run in runs):
             raise ConfigError(
                 f"no run has step {step} ({args.metric} in metrics.csv); drop it from --steps"
             )
+    renames = _renames(tuple(args.rename))
+    names = {run.label for run in runs} | {run.task for run in runs} | {r.title for r in runs}
+    unknown = [old for old in renames if old not in names]
+    if unknown:
+        raise ConfigError(
+            f"--rename {unknown[0]!r}: no row or task of that name (rows: "
+            f"{', '.join(sorted({run.label for run in runs}))}; tasks: "
+            f"{', '.join(sorted({run.task for run in runs}))})"
+        )
+    layout = _runs_layout if args.layout == "runs" else _group_layout
+    header, label_columns, columns, notes = layout(args, runs, requested, renames)
+    table = [
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * label_columns + "---:|" * (len(header) - label_columns),
+        *("| " + " | ".join(row) + " |" for row in columns),
+    ]
+    if not args.notes:
+        return "\n".join(table) + "\n"
+    # A blank line between footnotes: Markdown would join adjacent lines into one paragraph.
+    return "\n".join(table) + "\n\n" + "\n\n".join(notes) + "\n"
+
+
+def _tasks(runs: list[_Run]) -> list[str]:
+    sparse = {run.task: run.sparse for run in runs}
+    return sorted(sparse, key=lambda task: (sparse[task], task))
+
+
+#: A layout: the header, how many of its first columns are labels (left-aligned; the others
+#: hold numbers), the rows and the footnotes.
+_Layout = tuple[list[str], int, list[list[str]], list[str]]
+
+
+def _group_layout(
+    args: TableArgs, runs: list[_Run], requested: list[int], renames: dict[str, str]
+) -> _Layout:
+    """Rows per group: ``steps`` (mean ± std (n) per step, AUC) or ``final``."""
     labels: dict[str, tuple[object, ...]] = {}
     for run in runs:
         labels.setdefault(run.label, run.key)
     rows = sorted(labels, key=lambda label: (labels[label], label))
     by_task: dict[str, dict[str, list[_Run]]] = defaultdict(lambda: defaultdict(list))
-    sparse: dict[str, bool] = {}
+    titles: dict[str, str] = {}
     for run in runs:
         by_task[run.task][run.label].append(run)
-        sparse[run.task] = run.sparse
-    tasks = sorted(by_task, key=lambda task: (sparse[task], task))
+        titles[run.task] = run.title
+    tasks = _tasks(runs)
 
     header = [" ".join(args.group_by) or "group"]
-    columns: list[list[str]] = [[_escape(label)] for label in rows]
+    columns: list[list[str]] = [[_escape(renames.get(label, label))] for label in rows]
     uneven: list[str] = []
+    final_steps: set[int] = set()
     for task in tasks:
         groups = by_task[task]
+        name = renames.get(task, task)
+        if args.layout == "final":
+            header.append(_escape(renames.get(titles[task], titles[task])))
+            for row, label in zip(columns, rows, strict=True):
+                members = sorted(groups.get(label, []), key=lambda run: _seed_key(run.seed))
+                finals = [run.curve[max(run.curve)] for run in members if run.curve]
+                final_steps |= {max(run.curve) for run in members if run.curve}
+                row.append(_final_cell(finals, args.digits))
+            continue
         steps = requested or _task_steps(groups)
-        header += [f"{task} @{format_step(s)}" for s in steps]
+        header += [f"{_escape(name)} @{format_step(s)}" for s in steps]
         if args.auc:
-            header.append(f"{task} AUC")
+            header.append(f"{_escape(name)} AUC")
         for row, label in zip(columns, rows, strict=True):
             members = groups.get(label, [])
             cells = [[run.curve[s] for run in members if s in run.curve] for s in steps]
-            row += [_cell(values) for values in cells]
+            row += [_cell(values, args.digits) for values in cells]
             if any(0 < len(values) < len(members) for values in cells):
                 uneven.append(f"{label} on {task}")
             if args.auc:
-                row.append(_cell([_run_auc(run) for run in members if run.curve]))
+                row.append(_cell([_run_auc(run) for run in members if run.curve], args.digits))
 
-    table = [
-        "| " + " | ".join(header) + " |",
-        "|---" + "|---:" * (len(header) - 1) + "|",
-        *("| " + " | ".join(row) + " |" for row in columns),
-    ]
+    if args.layout == "final":
+        at = (
+            f"at step {format_step(min(final_steps))}"
+            if len(final_steps) == 1
+            else "at steps " + ", ".join(format_step(s) for s in sorted(final_steps))
+        )
+        notes = [
+            f"Cells: each run's final {args.metric} (its last evaluation, {at}), mean ± std "
+            "over the runs of each row and task, then each run's value in seed order; "
+            f"{SPREAD_NOTE}."
+        ]
+        return header, 1, columns, notes
     notes = [
         f"Cells: mean ± std (n=runs) of {args.metric} over the runs of each row and task; "
-        "std is the population std (ddof=0)."
+        f"{SPREAD_NOTE}."
     ]
     if args.auc:
         notes.append(
@@ -259,8 +427,39 @@ def build_table(args: TableArgs) -> str:
             f"n varies: runs differ in length ({', '.join(uneven)}); each step cell averages "
             "the runs that reached that step."
         )
-    # A blank line between footnotes: Markdown would join adjacent lines into one paragraph.
-    return "\n".join(table) + "\n\n" + "\n\n".join(notes) + "\n"
+    return header, 1, columns, notes
+
+
+def _runs_layout(
+    args: TableArgs, runs: list[_Run], requested: list[int], renames: dict[str, str]
+) -> _Layout:
+    """One row per run: its task (when several), group and seed, then its value per step."""
+    tasks = _tasks(runs)
+    order = {task: i for i, task in enumerate(tasks)}
+    ordered = sorted(runs, key=lambda r: (order[r.task], r.key, r.label, _seed_key(r.seed)))
+    steps = requested or sorted({s for run in runs for s in run.curve})
+    labels = ["task"] if len(tasks) > 1 else []
+    labels += [" ".join(args.group_by) or "group", "seed"]
+    header = labels + [format_step(s) for s in steps]
+    columns: list[list[str]] = []
+    for run in ordered:
+        row = [_escape(renames.get(run.task, run.task))] if len(tasks) > 1 else []
+        row += [_escape(renames.get(run.label, run.label)), _escape(run.seed)]
+        for step in steps:
+            if step not in run.curve:
+                row.append(MISSING)
+                continue
+            cell = format_number(run.curve[step], args.digits)
+            if args.also is not None:
+                extra = run.also.get(step)
+                shown = MISSING if extra is None else format_number(extra, args.digits)
+                cell += f" ({shown})"
+            row.append(cell)
+        columns.append(row)
+    also = f" ({args.also} in brackets)" if args.also is not None else ""
+    where = "" if len(tasks) > 1 else f" on {tasks[0]}"
+    notes = [f"Cells: each run's {args.metric}{also}{where} at each evaluation step."]
+    return header, len(labels), columns, notes
 
 
 def _run_auc(run: _Run) -> float:

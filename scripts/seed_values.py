@@ -1,0 +1,85 @@
+"""Each seed's value of metrics.csv columns at chosen steps, side by side. Markdown.
+
+    python scripts/seed_values.py --task dense docs/results/study/Hopper-v5/ids \
+        --task sparse docs/results/study/Hopper-v5-sparse0.9/ids \
+        --steps 10000 100000 --columns pick_sigma_share utd --digits 2
+
+One row per task (a directory of ``seed<k>/`` runs, named by ``--task NAME DIR``) and step,
+one column per metrics.csv column; a cell is the runs' values at that step in seed order,
+joined by `` / `` (``—`` for a run without that step or with NaN there). No mean and no
+spread: the values as logged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import re
+from pathlib import Path
+
+
+def seed_number(run: Path) -> int:
+    match = re.fullmatch(r"seed(\d+)", run.name)
+    if match is None:
+        raise SystemExit(f"{run} is not a seed<k> directory")
+    return int(match.group(1))
+
+
+def read_rows(run: Path) -> dict[int, dict[str, str]]:
+    with open(run / "metrics.csv") as handle:
+        return {int(float(r["step"])): r for r in csv.DictReader(handle)}
+
+
+def value(rows: dict[int, dict[str, str]], step: int, column: str, digits: int) -> str:
+    row = rows.get(step)
+    if row is None:
+        return "—"
+    if column not in row:
+        raise SystemExit(f"metrics.csv has no column {column!r}")
+    number = float(row[column])
+    return "—" if not math.isfinite(number) else f"{round(number, digits) + 0.0:.{digits}f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--task",
+        nargs=2,
+        action="append",
+        required=True,
+        metavar=("NAME", "DIR"),
+        help="a task's name and its seed<k>/ runs",
+    )
+    parser.add_argument("--steps", nargs="+", type=int, required=True)
+    parser.add_argument("--columns", nargs="+", required=True, help="metrics.csv columns")
+    parser.add_argument("--headers", nargs="+", help="the columns' headers (default: names)")
+    parser.add_argument("--digits", type=int, default=2)
+    args = parser.parse_args()  # fmt: skip
+    headers = args.headers or args.columns
+    if len(headers) != len(args.columns):
+        parser.error("give one --headers entry per --columns entry")
+    print(f"| task | step | {' | '.join(headers)} |")
+    print("|---|---" + "|---:" * len(headers) + "|")
+    seeds: set[str] = set()
+    for name, directory in args.task:
+        runs = sorted((p for p in Path(directory).glob("seed*")
+                       if (p / "metrics.csv").is_file()), key=seed_number)  # fmt: skip
+        if not runs:
+            raise SystemExit(f"{directory} holds no seed<k>/metrics.csv")
+        seeds.add(" / ".join(str(seed_number(r)) for r in runs))
+        tables = [read_rows(r) for r in runs]
+        for step in args.steps:
+            if not any(step in rows for rows in tables):
+                raise SystemExit(f"no run of {directory} logged step {step}")
+            label = f"{step // 1000}K" if step % 1000 == 0 else str(step)
+            cells = [" / ".join(value(rows, step, c, args.digits) for rows in tables)
+                     for c in args.columns]  # fmt: skip
+            print(f"| {name} | {label} | {' | '.join(cells)} |")
+    print()
+    print(f"Each cell: the value of seeds {' and '.join(sorted(seeds))} in their metrics.csv "
+          "row of that step.")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
