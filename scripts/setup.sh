@@ -10,4 +10,6 @@ fi
 python -m pip install -q --upgrade pip
 # The CPU build first: a bare "torch" requirement would pull a multi-GB CUDA build.
 python -c "import torch" 2>/dev/null || python -m pip install -q "torch==2.13.0"
-python -m pip install -q -e ".[dev,plot,video,bench]"
+# dmc: the DeepMind Control Suite (shimmy + dm-control, about 300 MB and 15 s more), whose
+# tests run in CI (tests/test_envs.py fails instead of skipping them when CI is set).
+python -m pip install -q -e ".[dev,plot,video,bench,dmc]"

@@ -93,7 +93,9 @@ def test_bench_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     run_bench(args)
     assert "steps/s" in capsys.readouterr().out
     results = json.loads(out.read_text())["results"]
-    assert sorted(results) == sorted(ALGOS)
+    # sac-pink is left out of the default list: it benches as sac (the same networks and
+    # updates; only the numbers of its behaviour noise differ).
+    assert sorted(results) == sorted(a for a in ALGOS if a != "sac-pink")
     for row in results.values():
         for key in ("steps_per_s", "flops_per_step", "achieved_gflops", "matmul_gflops",
                     "fraction_of_matmul", "utd", "matmul_s_per_step"):  # fmt: skip

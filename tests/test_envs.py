@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import copy
 import importlib.metadata
 import importlib.util
 import json
 import math
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,16 +19,21 @@ from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from idsrl import TrainResult, train
+from idsrl.agent import resume_config
+from idsrl.config import Config
 from idsrl.envs import (
     DENSE_REWARD_KEY,
     CalibrateArgs,
     SparseReward,
+    build_env,
     calibrate,
     env_record,
     episode_confidence_interval,
     make_env,
     random_rollout,
     run_calibrate,
+    shipped_success_threshold,
     shipped_table,
     shipped_threshold,
     sparse_quantile,
@@ -33,11 +41,24 @@ from idsrl.envs import (
     zeroed_mask,
 )
 from idsrl.envs.calibrate import _t_quantile_975, parse_env_kwargs
+from idsrl.envs.make import _import_dmc
 from idsrl.envs.thresholds import load_table, write_entry
 from idsrl.errors import ConfigError, EnvError
 
 SHIPPED_ENVS = ("Hopper-v5", "Walker2d-v5", "Ant-v5", "HalfCheetah-v5", "Humanoid-v5")
-HAS_SHIMMY = importlib.util.find_spec("shimmy") is not None
+HAS_DMC = all(importlib.util.find_spec(m) is not None for m in ("shimmy", "dm_control"))
+IN_CI = os.environ.get("CI", "").lower() in {"1", "true", "yes"}
+DMC_CARTPOLE = "dm_control/cartpole-swingup_sparse-v0"
+
+
+@pytest.fixture
+def dmc() -> None:
+    """Skip without the dmc extra, except in CI, whose scripts/setup.sh installs it."""
+    if HAS_DMC:
+        return
+    if IN_CI:
+        pytest.fail("CI installs the dmc extra (scripts/setup.sh) but shimmy/dm_control is missing")
+    pytest.skip("the dmc extra is not installed (pip install -e '.[dmc]'; scripts/setup.sh does)")
 
 
 class ScriptedEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -222,19 +243,139 @@ def test_observations_are_float32() -> None:
     assert "Float32Observation" in str(make_env(_register("F64")))
 
 
-@pytest.mark.skipif(HAS_SHIMMY, reason="shimmy is installed")
-def test_dm_control_without_shimmy_says_what_to_install() -> None:
-    with pytest.raises(EnvError, match=r"shimmy\[dm-control\]"):
-        make_env("dm_control/cartpole-swingup_sparse-v0")
+def test_dm_control_without_shimmy_says_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "shimmy", None)  # as if not installed: import fails
+    with pytest.raises(EnvError, match=r"shimmy\[dm-control\].*dmc"):
+        _import_dmc()
+    if DMC_CARTPOLE not in gym.registry:  # shimmy not imported yet: make_env says the same
+        with pytest.raises(EnvError, match=r"shimmy\[dm-control\]"):
+            make_env(DMC_CARTPOLE)
 
 
-@pytest.mark.skipif(not HAS_SHIMMY, reason="shimmy[dm-control] is not installed")
-def test_dm_control_env_builds() -> None:  # pragma: no cover - optional extra
-    env = make_env("dm_control/cartpole-swingup_sparse-v0")
+def test_dm_control_cartpole_swingup_sparse_builds_and_steps(dmc: None) -> None:
+    env = build_env(Config(env=DMC_CARTPOLE))
+    obs_space, act_space = env.observation_space, env.action_space
+    # position (cart x, cos, sin of the pole angle) then velocity (cart, pole), flattened
+    assert isinstance(obs_space, spaces.Box) and obs_space.shape == (5,)
+    assert obs_space.dtype == np.float32
+    assert isinstance(act_space, spaces.Box) and act_space.shape == (1,)
+    assert np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)
     obs, _ = env.reset(seed=0)
-    assert obs.dtype == np.float32 and obs.ndim == 1
-    _, _, _, _, info = env.step(env.action_space.sample())
-    assert DENSE_REWARD_KEY in info
+    assert obs.dtype == np.float32 and obs.shape == (5,) and obs in obs_space
+    assert obs[1] == pytest.approx(-1.0, abs=0.01)  # swing-up: the pole starts hanging down
+    act_space.seed(0)
+    for t in range(1, 1001):
+        action = act_space.sample() if t <= 5 else np.zeros(1)
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert obs.dtype == np.float32 and obs.shape == (5,) and np.all(np.isfinite(obs))
+        assert float(reward) in (0.0, 1.0)  # the sparse reward: 1 upright and centred, else 0
+        assert info[DENSE_REWARD_KEY] == float(reward)  # not sparsified by idsrl
+        assert not terminated and truncated == (t == 1000)  # 1000-step episodes
+    env.close()
+
+
+def test_dm_control_np_random_is_a_gymnasium_generator(dmc: None) -> None:
+    """shimmy's np_random is dm_control's RandomState; make_env's is Gymnasium's Generator,
+    and restoring its state before a seedless reset replays the episode's start (what a
+    resumed run relies on, idsrl.runstate)."""
+    env = make_env(DMC_CARTPOLE)
+    base = env.unwrapped
+    assert isinstance(base.np_random, np.random.Generator)
+    first, _ = env.reset(seed=3)
+    assert np.array_equal(env.reset(seed=3)[0], first)
+    assert not np.array_equal(env.reset(seed=4)[0], first)
+    state = copy.deepcopy(base.np_random.bit_generator.state)
+    nxt, _ = env.reset()
+    assert not np.array_equal(nxt, first)
+    base.np_random.bit_generator.state = state
+    assert np.array_equal(env.reset()[0], nxt)
+    env.close()
+
+
+def test_dm_control_run_trains_and_resumes_exactly(dmc: None, tmp_path: Path) -> None:
+    """A tiny SAC run on the DMC task, with an action cost; stopped mid-episode (episodes are
+    1000 steps) and resumed, it continues as the uninterrupted run."""
+
+    def tiny(out: Path, steps: int) -> Config:
+        return Config(
+            algo="sac", env=DMC_CARTPOLE, steps=steps, learning_starts=100, eval_every=200,
+            eval_episodes=1, hidden_sizes=(16,), batch_size=16, buffer_size=1_000, out=out,
+            progress=False, tensorboard=False, seed=2, action_cost=0.1,
+        )  # fmt: skip
+
+    def rows(result: TrainResult) -> list[dict[str, float | None]]:
+        # wall-clock columns differ between any two runs; NaN (no value) is mapped to None
+        timing = {"wall_time", "env_steps_per_s"}
+        return [
+            {k: None if math.isnan(v) else v for k, v in r.items() if k not in timing}
+            for r in result.metrics
+        ]
+
+    full = train(tiny(tmp_path / "full", 200))
+    (row,) = full.metrics
+    assert row["step"] == 200 and math.isfinite(row["eval_return_mean"])
+    assert 0.0 <= row["eval_dense_return_mean"] <= 1000.0  # the sparse reward, cost-free
+    assert row["eval_return_mean"] < row["eval_dense_return_mean"]  # it paid the cost
+    record = json.loads((tmp_path / "full" / "config.json").read_text())["env"]
+    assert record["success_threshold"] == 100.0 and record["action_cost"] == 0.1
+    train(tiny(tmp_path / "resumed", 150))
+    resumed = train(resume_config(tmp_path / "resumed", steps=200), resume=True)
+    assert [r for r in rows(resumed) if r["step"] == 200] == rows(full)
+
+
+def _swing_up_and_balance(obs: np.ndarray) -> np.ndarray:
+    """A crude hand-written controller: energy pumping while the pole is low, then a linear
+    balancer near upright (gains from a small grid search)."""
+    x, cos, sin, x_dot, omega = (float(v) for v in obs)
+    if cos > 0.85:
+        u = 10.0 * sin + 5.0 * omega + 0.5 * x + 2.0 * x_dot
+    else:
+        energy = 0.5 * omega**2 + 10.0 * (cos - 1.0)  # 0: upright at rest
+        u = 0.5 * energy * omega * cos - 0.5 * x
+    return np.clip([u], -1.0, 1.0)
+
+
+def test_cartpole_swingup_sparse_success_threshold_splits_random_from_balancing(
+    dmc: None,
+) -> None:
+    """The shipped threshold (idsrl.envs.tasks) lies between what the random policy and a
+    policy that swings up and balances score."""
+    threshold = shipped_success_threshold(DMC_CARTPOLE)
+    assert threshold == 100.0
+    env = make_env(DMC_CARTPOLE)
+    env.action_space.seed(0)
+
+    def episode(policy: Any, seed: int) -> float:
+        obs, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total, done = total + float(reward), terminated or truncated
+        return total
+
+    assert episode(lambda _: env.action_space.sample(), seed=0) < threshold
+    balanced = [episode(_swing_up_and_balance, seed) for seed in (0, 1)]
+    assert all(threshold * 5 < r <= 1000 for r in balanced)  # about 680
+    env.close()
+
+
+def test_env_record_of_a_dm_control_id(dmc: None) -> None:
+    record = env_record(DMC_CARTPOLE, None, None, None)
+    assert record["versions"]["shimmy"] == _installed("shimmy")
+    assert record["versions"]["dm_control"] == _installed("dm-control")
+    assert record["versions"]["dm_control"] is not None
+    assert record["success_threshold"] == 100.0
+
+
+def test_mujoco_gymnasium_task_still_steps() -> None:
+    """Hopper-v5 builds and steps beside dm_control (both need the same mujoco)."""
+    env = build_env(Config(env="Hopper-v5"))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (11,) and obs.dtype == np.float32
+    env.action_space.seed(0)
+    for _ in range(10):
+        obs, reward, *_ = env.step(env.action_space.sample())
+        assert np.all(np.isfinite(obs)) and math.isfinite(float(reward))
     env.close()
 
 
@@ -256,6 +397,7 @@ def test_env_record_content() -> None:
     assert dense["env_id"] == "Hopper-v5" and dense["env_kwargs"] == {}
     assert dense["sparse_threshold"] is None and dense["sparsity"] is None
     assert dense["threshold_source"] is None and dense["versions"] == versions
+    assert dense["action_cost"] == 0.0 and dense["success_threshold"] is None
 
     explicit = env_record("Walker2d-v5", {"frame_skip": 2}, 0.25, None)
     assert explicit["env_kwargs"] == {"frame_skip": 2}

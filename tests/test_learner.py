@@ -184,7 +184,7 @@ def test_fixed_utd_runs_g_critic_updates() -> None:
     assert ids_fixed.update(_filled_buffer(8)) == 1
 
 
-@pytest.mark.parametrize("algo", ["ids", "ids-fixed", "sac", "redq", "sunrise"])
+@pytest.mark.parametrize("algo", ["ids", "ids-fixed", "sac", "sac-pink", "redq", "sunrise"])
 def test_one_update_changes_every_member(algo: str) -> None:
     learner = make_learner(algo)
     before_actor = [p.detach().clone() for p in learner.actor.parameters()]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from idsrl.records import run_fields
 
 
@@ -31,3 +33,47 @@ def test_run_fields_of_a_run_from_before_the_record() -> None:
     assert run_fields(old)["cpu"] == "unrecorded"
     old_bf16 = {"config": {"algo": "ids", "matmul_dtype": "bfloat16"}, "device": "cpu"}
     assert run_fields(old_bf16)["precision_mode"] == "bf16-unrecorded"
+
+
+def test_solved_step_is_the_first_evaluation_at_or_above_the_threshold() -> None:
+    import math
+
+    from idsrl.evaluation import solved_step
+
+    rows = [{"step": 5000.0, "eval_return_mean": 89.9}, {"step": 7500.0,
+            "eval_return_mean": math.nan}, {"step": 10_000.0, "eval_return_mean": 90.0},
+            {"step": 12_500.0, "eval_return_mean": 95.0}]  # fmt: skip
+    assert solved_step(rows, 90.0) == 10_000
+    assert solved_step(rows, 96.0) is None
+    assert solved_step(rows, None) is None
+    assert solved_step(rows, float("-inf")) == 5000  # NaN never counts, -inf is reached
+
+
+def test_the_summary_file_follows_the_rows_and_a_resume(tmp_path: Path) -> None:
+    import json
+
+    from idsrl.records import SummarySink
+
+    sink = SummarySink(tmp_path / "summary.json", 90.0)
+    sink.resume(0, [])
+    assert not (tmp_path / "summary.json").exists()
+    sink.write(5000, {"step": 5000.0, "eval_return_mean": 10.0})
+    first = json.loads((tmp_path / "summary.json").read_text())
+    assert first == {"success_threshold": 90.0, "solved_step": None, "last_step": 5000,
+                     "last_eval_return_mean": 10.0, "evaluations": 1}  # fmt: skip
+    sink.write(10_000, {"step": 10_000.0, "eval_return_mean": 92.5})
+    again = SummarySink(tmp_path / "summary.json", 90.0)
+    again.resume(10_000, sink.rows)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["solved_step"] == 10_000 and saved["evaluations"] == 2
+
+
+def test_solved_step_reads_the_envs_own_return_where_there_is_one() -> None:
+    """With --action-cost (or a sparse reward) the trained return differs from the env's
+    own, in which the thresholds are stated: the dense column decides."""
+    from idsrl.evaluation import solved_step
+
+    rows = [{"step": 5000.0, "eval_return_mean": 40.0, "eval_dense_return_mean": 95.0}]
+    assert solved_step(rows, 90.0) == 5000
+    rows = [{"step": 5000.0, "eval_return_mean": 95.0, "eval_dense_return_mean": 40.0}]
+    assert solved_step(rows, 90.0) is None

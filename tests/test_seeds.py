@@ -17,7 +17,7 @@ from idsrl.learner import EnsembleLearner
 
 CPU = torch.device("cpu")
 OBS, ACT = 4, 2
-ALGOS = ["ids", "ids-fixed", "sac", "redq", "sunrise"]
+ALGOS = ["ids", "ids-fixed", "sac", "sac-pink", "redq", "sunrise"]
 
 
 def _config(algo: str, **changes: object) -> Config:

@@ -376,3 +376,31 @@ def test_group_by_what_ran_precision_mode_and_cpu(tmp_path: Path) -> None:
         "| bf16-implicit Xeon | 3.0 (n=1) |",
         "| bf16-unrecorded unrecorded | 5.0 (n=1) |",
     ]
+
+
+def test_final_layout_counts_solved_runs_and_their_median_step(tmp_path: Path) -> None:
+    """MountainCarContinuous-v0 ships a threshold of 90: seeds 0 and 1 reach it at 10K and
+    20K, seed 2 never (median of 10K, 20K, never = 20K); sac solves 1 of 3, so its median is
+    'never', shown as '> the last step'."""
+    env = "MountainCarContinuous-v0"
+    for seed, points in enumerate([{5000: 0.0, 10_000: 91.0, 15_000: 93.0},
+                                   {5000: 0.0, 10_000: 50.0, 15_000: 40.0, 20_000: 95.0},
+                                   {5000: 0.0, 10_000: 0.0, 20_000: 0.0}]):  # fmt: skip
+        write_run(tmp_path, "ids", seed, points, env=env)
+    for seed, points in enumerate([{5000: 92.0, 20_000: 80.0}, {20_000: 0.0}, {20_000: 1.0}]):
+        write_run(tmp_path, "sac", seed, points, env=env)
+    # A threshold of its own, recorded in config.json, wins over the shipped one.
+    own = write_run(tmp_path / "own", "redq", 0, {5000: 60.0}, env=env, success_threshold=50.0)
+    table = build_table(TableArgs(runs=[tmp_path], layout="final", digits=0))
+    lines = table.splitlines()
+    assert lines[0] == f"| algo | dense {env} | dense {env} solved |"
+    assert lines[2] == "| ids | 63 ± 54 (93, 95, 0) | 2/3, median 20K |"
+    assert lines[3] == "| redq | 60 (n=1) | 1/1, median 5K |"
+    assert lines[4] == "| sac | 27 ± 46 (80, 0, 1) | 1/3, median > 20K |"
+    assert "Solved: runs whose greedy evaluation return" in table and "50 on" in table
+    assert own.is_dir()
+
+
+def test_no_solved_column_without_a_threshold(grid: Path) -> None:
+    table = build_table(TableArgs(runs=[grid], layout="final", digits=0))
+    assert "solved" not in table.splitlines()[0] and "Solved:" not in table

@@ -28,6 +28,7 @@ NOT_APPLYING = {
     "ids": {"ids_scale"},  # --ids-scale none
     "ids-fixed": {"ids_scale"},
     "sac": {"member_spread", *CHOICE_FIELDS},  # N = 1, no candidates to choose from
+    "sac-pink": {"member_spread", *CHOICE_FIELDS},
     "redq": {"member_spread", *CHOICE_FIELDS},
     "sunrise": {*IDS_ONLY, "ids_scale"},
 }

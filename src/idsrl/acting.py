@@ -33,14 +33,22 @@ class _Proposals:
         return self.pre_tanh[rows], self.mean[rows], self.log_std[rows]
 
 
-def _candidates(learner: EnsembleLearner, obs: Tensor, k: int) -> _Proposals:
+def _candidates(
+    learner: EnsembleLearner, obs: Tensor, k: int, given: Tensor | None = None
+) -> _Proposals:
     """``k`` sampled actions from every actor of every seed at ``obs`` ``[S, 1, obs]``;
-    each seed draws its noise from its own generator."""
+    each seed draws its noise from its own generator, or, with ``given`` ``[S, A]`` (a
+    seed's pink noise of this step), every member of seed ``i`` samples with
+    ``given[i]`` and no generator draws."""
     mean, log_std = learner.actor(learner._per_seed(obs, learner.n))  # [S*N, 1, A]
-    noise = torch.cat([
-        torch.randn((learner.n, k, learner.act_dim), generator=g, device=learner.device)
-        for g in learner.generators
-    ])  # fmt: skip
+    if given is None:
+        noise = torch.cat([
+            torch.randn((learner.n, k, learner.act_dim), generator=g, device=learner.device)
+            for g in learner.generators
+        ])  # fmt: skip
+    else:
+        seeds, a = given.shape
+        noise = given.view(seeds, 1, 1, a).expand(-1, learner.n, k, -1).reshape(-1, k, a)
     pre_tanh = mean + log_std.exp() * noise
     actions = torch.tanh(pre_tanh).reshape(obs.shape[0], -1, learner.act_dim)
     return _Proposals(actions, pre_tanh, mean, log_std)
@@ -56,7 +64,9 @@ def _critic_values(learner: EnsembleLearner, obs: Tensor, actions: Tensor) -> Te
 
 
 @torch.no_grad()
-def explore_action(learner: EnsembleLearner, obs: Tensor, training: bool = False) -> Tensor:
+def explore_action(
+    learner: EnsembleLearner, obs: Tensor, training: bool = False, noise: Tensor | None = None
+) -> Tensor:
     """The behaviour action for one observation ``[obs_dim]`` under ``config.explore``.
 
     ``ids``: argmin of the information ratio over the K = k*N candidates (Algorithm 1; of
@@ -65,24 +75,37 @@ def explore_action(learner: EnsembleLearner, obs: Tensor, training: bool = False
     REDQ). ``training``: a step of the training loop, which updates the running scale s and
     adds the step's diagnostics to ``learner.acting_stats`` (on the device; no random
     numbers are drawn and the action is the same either way).
+
+    ``noise``: ``[A]``, the sampling noise of this step (``explore='sample'`` only): the
+    action is ``tanh(mean + std * noise)`` of the chosen member, instead of an i.i.d.
+    ``N(0, 1)`` draw of the learner's generator (the training loop passes the run's pink
+    noise under ``action_noise='pink'``, :mod:`idsrl.noise`; without it, e.g.
+    ``Agent.act(explore=True)``, a policy sample is white noise whatever the config).
     """
-    return explore_actions(learner, obs.unsqueeze(0), training)[0]
+    given = None if noise is None else noise.unsqueeze(0)
+    return explore_actions(learner, obs.unsqueeze(0), training, given)[0]
 
 
 @torch.no_grad()
-def explore_actions(learner: EnsembleLearner, obs: Tensor, training: bool = False) -> Tensor:
+def explore_actions(
+    learner: EnsembleLearner, obs: Tensor, training: bool = False, noise: Tensor | None = None
+) -> Tensor:
     """:func:`explore_action` for every seed of a (batched) learner at once: ``obs``
-    ``[S, obs_dim]`` (seed ``i``'s observation in row ``i``) -> actions ``[S, A]``. The
-    network passes are batched over the seeds; each seed's rule, random numbers, running
-    scale and diagnostics are its own."""
+    ``[S, obs_dim]`` (seed ``i``'s observation in row ``i``) -> actions ``[S, A]``; ``noise``
+    ``[S, A]``, each seed's sampling noise of this step, or None. The network passes are
+    batched over the seeds; each seed's rule, random numbers, running scale and diagnostics
+    are its own."""
     c = learner.config
     seeds = obs.shape[0]
     obs = obs.unsqueeze(1)  # [S, 1, obs]
     chosen: list[Tensor] = []
+    if noise is not None and c.explore != "sample":
+        raise ValueError(f"given action noise colours policy sampling (explore='sample'); "
+                         f"explore={c.explore!r} does not sample")  # fmt: skip
     if c.explore == "sample":
         members = [torch.randint(learner.n, (), generator=g, device=learner.device)
                    for g in learner.generators]  # fmt: skip
-        props = _candidates(learner, obs, 1)
+        props = _candidates(learner, obs, 1, noise)
         chosen = members
     elif c.explore == "ids":
         props = _candidates(learner, obs, c.candidates_per_actor)

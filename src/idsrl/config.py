@@ -42,8 +42,8 @@ def _json_object(text: str) -> dict[str, Any]:
     return value
 
 
-Algo = Literal["ids", "ids-fixed", "sac", "redq", "sunrise"]
-ALGOS: tuple[str, ...] = ("ids", "ids-fixed", "sac", "redq", "sunrise")
+Algo = Literal["ids", "ids-fixed", "sac", "sac-pink", "redq", "sunrise"]
+ALGOS: tuple[str, ...] = ("ids", "ids-fixed", "sac", "sac-pink", "redq", "sunrise")
 
 
 @dataclass
@@ -52,7 +52,8 @@ class Config:
 
     # --- run ---------------------------------------------------------------------------
     algo: Algo = "ids"
-    """Algorithm preset: ids, ids-fixed, sac, redq or sunrise (SPEC §5)."""
+    """Algorithm preset: ids, ids-fixed, sac, sac-pink, redq or sunrise (SPEC §5; sac-pink is
+    sac with pink action noise, the correlated-noise control of the exploration study)."""
     env: str = "Hopper-v5"
     """Gymnasium environment id (Box action space)."""
     env_kwargs: JsonDict = field(default_factory=dict)
@@ -61,6 +62,14 @@ class Config:
     """Train on the sparsified task whose shipped threshold zeroes this fraction (e.g. 0.9)."""
     sparse_threshold: float | None = None
     """Sparsify the reward with this threshold tau: r' = r if r >= tau else 0."""
+    action_cost: float = 0.0
+    """Train on reward - c*||a||_2 each step (a in the env's own action units), the
+    hard-exploration setting of MaxInfoRL (Sukhija et al. 2025); 0 leaves the reward alone.
+    The return without the cost is logged beside it."""
+    success_threshold: float | None = None
+    """Evaluation return at or above which a run counts as solved (metrics.csv solved_step,
+    idsrl table's 'solved k/n'). None: the shipped value for the env (idsrl.envs.tasks, e.g.
+    90 for MountainCarContinuous-v0), or no threshold where none is shipped."""
     steps: int = 100_000
     """Environment steps to train for (in total, counting a resumed run's earlier steps)."""
     seed: int = 0
@@ -150,6 +159,16 @@ class Config:
     # --- exploration (SPEC §2, §5) --------------------------------------------------------
     explore: Literal["ids", "ucb", "sample"] | None = None
     """Behaviour rule: 'ids' (eqs. 3-6), 'ucb' (SUNRISE) or 'sample' (a member's policy)."""
+    action_noise: Literal["white", "pink"] | None = None
+    """Noise of the behaviour actions sampled from a policy (explore='sample'): 'white'
+    i.i.d. N(0, 1) draws (SAC), or 'pink': tanh(mean + std * eps_t) at step t of an episode,
+    eps one Gaussian sequence per episode and action dimension with a 1/f power spectrum
+    (beta = 1) and unit variance at every step (Eberhard et al., ICLR 2023), as long as the
+    env's time limit (1000 steps without one; a longer episode goes on with a fresh one),
+    drawn anew at every episode start by idsrl.noise (our own FFT generator: Timmer and
+    Koenig's method, as in the colorednoise package, exactly normalised) from the seed's
+    'action_noise' stream, and checkpointed with the run. The warm-up's uniform actions and
+    the greedy evaluation are unchanged. Preset: white; sac-pink pink."""
     candidates_per_actor: int = 1
     """k: actions each actor proposes per step (K = k*N candidates). 1: k = 4 did worse on
     sparse Hopper-v5 at eta 10 (docs/results/sensitivity/)."""
@@ -193,26 +212,37 @@ ALGO_PRESETS: dict[str, dict[str, Any]] = {
         num_members=8, critics_per_member=1, target_pool="ensemble", target_subset=2,
         actor_q="own", explore="ids", eval_action="greedy_q", utd="dynamic", critic_updates=1,
         bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
+        action_noise="white",
     ),
     "ids-fixed": dict(
         num_members=8, critics_per_member=1, target_pool="ensemble", target_subset=2,
         actor_q="own", explore="ids", eval_action="greedy_q", utd="fixed", critic_updates=1,
         bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
+        action_noise="white",
     ),
     "sac": dict(
         num_members=1, critics_per_member=2, target_pool="own", target_subset=2,
         actor_q="own", explore="sample", eval_action="mean_action", utd="fixed",
         critic_updates=1, bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
+        action_noise="white",
+    ),
+    "sac-pink": dict(
+        num_members=1, critics_per_member=2, target_pool="own", target_subset=2,
+        actor_q="own", explore="sample", eval_action="mean_action", utd="fixed",
+        critic_updates=1, bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
+        action_noise="pink",
     ),
     "redq": dict(
         num_members=1, critics_per_member=10, target_pool="own", target_subset=2,
         actor_q="mean", explore="sample", eval_action="mean_action", utd="fixed",
         critic_updates=20, bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
+        action_noise="white",
     ),
     "sunrise": dict(
         num_members=5, critics_per_member=2, target_pool="own", target_subset=2,
         actor_q="own", explore="ucb", eval_action="mean_action", utd="fixed", critic_updates=1,
         bootstrap_prob=0.5, loss_normalization="sunrise", backup_temperature=20.0,
+        action_noise="white",
     ),
 }  # fmt: skip
 
@@ -327,6 +357,12 @@ def validate(c: Config) -> None:
             "the weighted Bellman backup (backup_temperature > 0) needs target_pool='own' and "
             "target_subset equal to critics_per_member (the std is over all 2N target values)",
         )
+    need(c.action_cost >= 0, f"action_cost must be >= 0, got {c.action_cost}")
+    need(
+        c.action_noise != "pink" or c.explore == "sample",
+        f"action_noise='pink' colours the noise of policy sampling (explore='sample'); "
+        f"explore={c.explore!r} does not sample",
+    )
     if c.sparsity is not None:
         need(0 < c.sparsity < 1, f"sparsity must be in (0, 1), got {c.sparsity}")
         need(c.sparse_threshold is None, "give either sparsity or sparse_threshold, not both")

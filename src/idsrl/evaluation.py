@@ -9,7 +9,7 @@ and those statistics into one row of ``records.METRIC_FIELDS``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -171,3 +171,21 @@ def metrics_row(
     row["env_steps_per_s"] = steps_per_s
     row.update(stats.row())
     return row
+
+
+def solved_step(rows: Sequence[Mapping[str, float]], threshold: float | None) -> int | None:
+    """The first evaluation step whose return is at or above ``threshold``
+    (``Config.success_threshold``, idsrl.envs.tasks); None when no row reaches it, or
+    without a threshold. The return is the env's own (``eval_dense_return_mean``: before
+    sparsification and before ``--action-cost``, what the thresholds are stated in), or
+    ``eval_return_mean`` where a row has no finite dense return (runs from before it was
+    logged). NaN returns never count."""
+    if threshold is None:
+        return None
+    for row in rows:
+        value = float(row.get("eval_dense_return_mean", math.nan))
+        if not math.isfinite(value):
+            value = float(row["eval_return_mean"])
+        if math.isfinite(value) and value >= threshold:
+            return int(row["step"])
+    return None

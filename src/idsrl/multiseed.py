@@ -2,10 +2,11 @@
 
 :class:`SeedsTrainer` runs the loop of :class:`idsrl.trainer.Trainer` for S seeds in
 lockstep around one batched learner (``EnsembleLearner(seeds=...)``): every seed has its own
-env, evaluation env, replay buffer, warm-up rng, episode state, metrics, non-finite guard and
-run directory ``OUT/seed<k>/``, laid out and checkpointed exactly as a lone run's (its
-checkpoint holds :meth:`EnsembleLearner.seed_state_dict`), so ``evaluate``, ``plot``,
-``sweep`` and a lone resume read it as one. Acting and the greedy evaluation are batched
+env, evaluation env, replay buffer, warm-up rng, episode state, pink action noise (under
+``action_noise='pink'``), metrics, non-finite guard and run directory ``OUT/seed<k>/``, laid
+out and checkpointed exactly as a lone run's (its checkpoint holds
+:meth:`EnsembleLearner.seed_state_dict`), so ``evaluate``, ``plot``, ``sweep`` and a lone
+resume read it as one. Acting and the greedy evaluation are batched
 across the seeds; each seed's numbers are its own (tests/test_seeds.py).
 """
 
@@ -31,6 +32,7 @@ from idsrl.evaluation import HostStats, dense_reward, eval_start_seed, metrics_r
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
+from idsrl.noise import noise_tensor
 from idsrl.precision import announce_precision, precision_mode, resolve_matmul_dtype
 from idsrl.records import Records
 from idsrl.resources import (
@@ -229,7 +231,8 @@ class SeedsTrainer:
         else:
             obs = torch.as_tensor(np.stack([run.obs for run in self.runs]),
                                   dtype=torch.float32, device=self.device)  # fmt: skip
-            chosen = acting.explore_actions(self.learner, obs, training=True)
+            noise = noise_tensor([run.action_noise for run in self.runs], self.device)  # pink
+            chosen = acting.explore_actions(self.learner, obs, training=True, noise=noise)
             actions = list(chosen.cpu().numpy().astype(np.float64))
         for i, (run, action) in enumerate(zip(self.runs, actions, strict=True)):
             env = self.envs[i]

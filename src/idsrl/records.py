@@ -1,7 +1,8 @@
 """The run's records: one ``write(step, row)`` fanned out to every sink (Acme-style loggers).
 
 A :class:`Sink` is one destination of the metrics rows: :class:`CsvSink` (``metrics.csv``),
-:class:`TensorBoardSink` (``tb/``) and :class:`ProgressSink` (the progress bar). Each knows
+:class:`SummarySink` (``summary.json``: solved or not), :class:`TensorBoardSink` (``tb/``) and
+:class:`ProgressSink` (the progress bar). Each knows
 how to continue a resumed run (:meth:`Sink.resume`): the CSV drops the rows a killed run
 wrote after its last checkpoint, TensorBoard purges their events. :meth:`Records.open`
 writes ``config.json`` and picks the sinks a config asks for; adding a sink (a JSON-lines
@@ -24,6 +25,8 @@ from tqdm.auto import tqdm
 from idsrl.acting_stats import COLUMNS
 from idsrl.config import Config, to_json_dict
 from idsrl.envs import env_record
+from idsrl.envs.tasks import success_threshold
+from idsrl.evaluation import solved_step
 from idsrl.io import atomic_write_bytes
 from idsrl.precision import hardware_record, precision_mode
 
@@ -146,7 +149,14 @@ def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
     write, the earlier ones are kept under ``"earlier"`` (oldest first), each with the step
     the run had reached then, so a run that moved between machines says so.
     """
-    env = env_record(config.env, config.env_kwargs, config.sparse_threshold, config.sparsity)
+    env = env_record(
+        config.env,
+        config.env_kwargs,
+        config.sparse_threshold,
+        config.sparsity,
+        action_cost=config.action_cost,
+        success_threshold=config.success_threshold,
+    )
     ran = {
         "precision_mode": precision_mode(config.matmul_dtype, device),
         "hardware": hardware_record(device),
@@ -206,6 +216,40 @@ def _last_step(run_dir: Path) -> int:
     return int(float(rows[-1]["step"])) if rows else 0
 
 
+class SummarySink(Sink):
+    """``summary.json``, rewritten (atomically) at every row: the run's success threshold
+    (``Config.success_threshold`` or the shipped one for its env, idsrl.envs.tasks), its
+    ``solved_step`` (the first evaluation at or above it, null if none yet;
+    :func:`idsrl.evaluation.solved_step`), the last evaluation's step and return, and the
+    number of rows. ``idsrl table`` computes the same from metrics.csv, so runs without this
+    file (made before it existed) are counted too."""
+
+    def __init__(self, path: Path, threshold: float | None) -> None:
+        self.path = path
+        self.threshold = threshold
+        self.rows: list[Row] = []
+
+    def resume(self, step: int, rows: Sequence[Row]) -> None:
+        self.rows = list(rows)
+        if self.rows:
+            self._rewrite()
+
+    def write(self, step: int, row: Row) -> None:
+        self.rows.append(row)
+        self._rewrite()
+
+    def _rewrite(self) -> None:
+        last = self.rows[-1]
+        summary = {
+            "success_threshold": self.threshold,
+            "solved_step": solved_step(self.rows, self.threshold),
+            "last_step": int(last["step"]),
+            "last_eval_return_mean": float(last["eval_return_mean"]),
+            "evaluations": len(self.rows),
+        }
+        atomic_write_bytes(self.path, json.dumps(summary, indent=2).encode())
+
+
 class Records:
     """The run's records: each metrics row goes to every sink, in order. A context manager
     that closes the sinks (last opened first)."""
@@ -229,6 +273,7 @@ class Records:
         if run_dir is not None:
             write_config(run_dir, config, device)
             sinks.append(CsvSink(run_dir / "metrics.csv"))
+            sinks.append(SummarySink(run_dir / "summary.json", success_threshold(config)))
             if config.tensorboard:
                 sinks.append(TensorBoardSink(run_dir / "tb"))
         if config.progress:

@@ -4,10 +4,12 @@ A checkpoint (see :mod:`idsrl.checkpoint` for the file format) is the dict of
 :meth:`RunState.state_dict`: the config, the step, the learner and the replay buffer (their
 own ``state_dict``), the warm-up actions' rng, the training episode in progress, the last
 observation, the training returns (as the env gives them, and dense), the metrics rows, the
-training wall time and the host sums of the learner's statistics since the last row. A MuJoCo
-env cannot be pickled, so the episode is kept as its reset (seed and the env's rng state) and
-its actions, and a resume replays them (:meth:`RunState.restore`), checking that the env lands
-on the saved observation.
+training wall time, the host sums of the learner's statistics since the last row and, under
+``action_noise='pink'``, the pink noise (its generator, the episode's sequence and the
+position in it; :class:`idsrl.noise.PinkActionNoise`). A MuJoCo env cannot be pickled, so the
+episode is kept as its reset (seed and the env's rng state) and its actions, and a resume
+replays them (:meth:`RunState.restore`), checking that the env lands on the saved
+observation.
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ import numpy as np
 from idsrl.buffer import ReplayBuffer
 from idsrl.checkpoint import load_latest, quarantine_newer, save_checkpoint
 from idsrl.config import Config, to_json_dict
-from idsrl.errors import ConfigError, EnvError
+from idsrl.errors import CheckpointError, ConfigError, EnvError
 from idsrl.evaluation import MEAN_STATS, HostStats
 from idsrl.learner import EnsembleLearner
+from idsrl.noise import make_action_noise
 from idsrl.records import METRIC_FIELDS
 from idsrl.seeding import int_seed, numpy_generator
 
@@ -65,6 +68,9 @@ class RunState:
         self.stats = HostStats()
         self.last_checkpoint: Path | None = None
         self.obs: np.ndarray
+        # Pink behaviour noise (None under white noise): a new sequence with every episode.
+        act_dim = int(np.prod(env.action_space.shape or (1,)))
+        self.action_noise = make_action_noise(config.action_noise, config.seed, env, act_dim)
         self.episode = self._start_episode(reset_seed=int_seed(config.seed, "env"))
 
     # --- episodes --------------------------------------------------------------------------
@@ -76,6 +82,8 @@ class RunState:
             dense_ret=0.0,
         )
         self.obs, _ = self.env.reset(seed=reset_seed)
+        if self.action_noise is not None:
+            self.action_noise.new_episode()
         return state
 
     def advance(
@@ -98,6 +106,8 @@ class RunState:
             self.train_returns.append(self.episode.ret)
             self.train_dense_returns.append(self.episode.dense_ret)
             self.episode = self._start_episode(reset_seed=None)
+        elif self.action_noise is not None:
+            self.action_noise.advance()
 
     def _replay_episode(self, episode: EpisodeState, expected_obs: np.ndarray) -> None:
         """Rebuild the env mid-episode by replaying its actions from the recorded reset."""
@@ -115,6 +125,8 @@ class RunState:
     # --- checkpoints -----------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
+        pink = self.action_noise
+        noise = {} if pink is None else {"action_noise": pink.state_dict()}
         return {
             "config": to_json_dict(self.config),
             "step": self.step,
@@ -129,6 +141,7 @@ class RunState:
             "elapsed": self.elapsed,
             "host_stats": self.stats.sums,
             "stat_weight": self.stats.weight,
+            **noise,
         }
 
     def save(self, run_dir: Path) -> Path:
@@ -174,4 +187,11 @@ class RunState:
         if weight:  # a statistic newer than the checkpoint lacks its earlier steps: NaN
             sums.update({name: math.nan for name in MEAN_STATS if name not in sums})
         self.stats = HostStats(sums, weight)
+        if self.action_noise is not None:
+            if "action_noise" not in state:
+                raise CheckpointError(
+                    f"{path} holds no pink action noise state, so this action_noise='pink' "
+                    "run cannot be resumed exactly"
+                )
+            self.action_noise.load_state_dict(state["action_noise"])
         self._replay_episode(state["episode"], state["obs"])

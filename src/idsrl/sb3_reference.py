@@ -254,7 +254,14 @@ def _write_config(
     record = {
         "config": dict(to_json_dict(c), algo=SB3_ALGO),
         "sb3": sb3,
-        "env": env_record(c.env, c.env_kwargs, c.sparse_threshold, c.sparsity),
+        "env": env_record(
+            c.env,
+            c.env_kwargs,
+            c.sparse_threshold,
+            c.sparsity,
+            action_cost=c.action_cost,
+            success_threshold=c.success_threshold,
+        ),
         "versions": {"torch": torch.__version__, "numpy": np.__version__},
         "device": str(device),
         "precision_mode": "float32",  # SB3 computes in float32

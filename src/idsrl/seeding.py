@@ -20,6 +20,9 @@ Roles and who draws from them:
   ``env.reset(seed=...)``; later resets continue it).
 - ``global``: Python's ``random``, NumPy's and torch's global generators (nothing of idsrl
   draws from them; third-party code might).
+- ``action_noise``: the pink noise sequences of the behaviour actions under
+  ``action_noise='pink'`` (a NumPy ``Generator``; :mod:`idsrl.noise`). Appended last, so
+  every earlier role keeps its stream.
 
 The greedy evaluations keep their own fixed start states (``idsrl.evaluation.
 eval_start_seed``), so every evaluation of a run starts from the same states.
@@ -37,7 +40,7 @@ import torch
 
 #: The roles that draw random numbers, in spawn-key order (never reorder: the order is part
 #: of what a seed means).
-ROLES = ("weights", "noise", "replay", "masks", "warmup", "env", "global")
+ROLES = ("weights", "noise", "replay", "masks", "warmup", "env", "global", "action_noise")
 
 
 def seed_sequence(seed: int, role: str) -> np.random.SeedSequence:

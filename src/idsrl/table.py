@@ -61,12 +61,14 @@ import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import tyro
 
+from idsrl.envs.tasks import shipped_success_threshold
 from idsrl.errors import ConfigError
+from idsrl.evaluation import solved_step
 from idsrl.io import atomic_write_bytes
 from idsrl.plot import _label_part, read_run
 from idsrl.records import run_fields
@@ -132,6 +134,10 @@ class _Run:
     seed: str
     curve: dict[int, float]
     also: dict[int, float] = field(default_factory=dict)
+    threshold: float | None = None
+    """The run's success threshold (None: the task has none)."""
+    solved: int | None = None
+    """The first evaluation step at or above the threshold (None: never)."""
 
 
 def task_name(config: dict[str, object]) -> str:
@@ -228,6 +234,11 @@ def find_runs(paths: list[Path]) -> list[Path]:
     return found
 
 
+def _has_column(path: Path, column: str) -> bool:
+    with open(path / "metrics.csv") as handle:
+        return column in handle.readline().strip().split(",")
+
+
 def _is_run(path: Path) -> bool:
     return (path / "metrics.csv").is_file() and (path / "config.json").is_file()
 
@@ -258,8 +269,48 @@ def _read(path: Path, metric: str, group_by: tuple[str, ...], also: str | None =
     label = " ".join(_label_part(k, config[k]) for k in group_by)
     seed = str(config.get("seed", path.name))
     extra = _curve(path, also, group_by) if also is not None else {}
+    threshold = run_success_threshold(json.loads((path / "config.json").read_text()))
+    returns = curve if metric == "eval_return_mean" else _curve(path, "eval_return_mean", ())
+    dense = (
+        _curve(path, "eval_dense_return_mean", ())
+        if _has_column(path, "eval_dense_return_mean")
+        else {}
+    )
+    rows = [{"step": float(s), "eval_return_mean": v,
+             "eval_dense_return_mean": dense.get(s, math.nan)}
+            for s, v in sorted(returns.items())]  # fmt: skip
     return _Run(path, key, label, task, task_title(config), task != config["env"], seed, curve,
-                extra)  # fmt: skip
+                extra, threshold, solved_step(rows, threshold))  # fmt: skip
+
+
+def run_success_threshold(record: dict[str, Any]) -> float | None:
+    """A run's success threshold from its config.json record: the one it recorded (its env
+    record's ``success_threshold``), else its config's, else the shipped one for its env
+    (:mod:`idsrl.envs.tasks`; runs made before thresholds were recorded)."""
+    env = record.get("env") or {}
+    if isinstance(env, dict) and env.get("success_threshold") is not None:
+        return float(env["success_threshold"])
+    config = record["config"]
+    if config.get("success_threshold") is not None:
+        return float(config["success_threshold"])
+    return shipped_success_threshold(str(config["env"]))
+
+
+def _solved_cell(members: list[_Run]) -> str:
+    """'k/n solved, median S' over the runs of a cell: S is the median first solved step,
+    an unsolved run counting as never (so '> last' when fewer than half solved)."""
+    if not members:
+        return MISSING
+    k, n = sum(run.solved is not None for run in members), len(members)
+    if k == 0:
+        return f"0/{n}"
+    inf = math.inf
+    steps = sorted(inf if run.solved is None else float(run.solved) for run in members)
+    middle = (steps[(n - 1) // 2] + steps[n // 2]) / 2
+    if math.isinf(middle):
+        last = max(max(run.curve) for run in members if run.curve)
+        return f"{k}/{n}, median > {format_step(last)}"
+    return f"{k}/{n}, median {format_step(int(middle))}"
 
 
 def _sort_key(value: object) -> object:
@@ -377,6 +428,7 @@ def _group_layout(
     columns: list[list[str]] = [[_escape(renames.get(label, label))] for label in rows]
     uneven: list[str] = []
     final_steps: set[int] = set()
+    thresholds: set[str] = set()
     for task in tasks:
         groups = by_task[task]
         name = renames.get(task, task)
@@ -387,6 +439,15 @@ def _group_layout(
                 finals = [run.curve[max(run.curve)] for run in members if run.curve]
                 final_steps |= {max(run.curve) for run in members if run.curve}
                 row.append(_final_cell(finals, args.digits))
+            if any(run.threshold is not None for label in rows for run in groups.get(label, [])):
+                thresholds.update(
+                    f"{format_number(run.threshold, 0)} on {titles[task]}"
+                    for label in rows for run in groups.get(label, [])
+                    if run.threshold is not None
+                )  # fmt: skip
+                header.append(f"{_escape(renames.get(titles[task], titles[task]))} solved")
+                for row, label in zip(columns, rows, strict=True):
+                    row.append(_solved_cell(groups.get(label, [])))
             continue
         steps = requested or _task_steps(groups)
         header += [f"{_escape(name)} @{format_step(s)}" for s in steps]
@@ -412,6 +473,14 @@ def _group_layout(
             "over the runs of each row and task, then each run's value in seed order; "
             f"{SPREAD_NOTE}."
         ]
+        if thresholds:
+            notes.append(
+                "Solved: runs whose greedy evaluation return (the env's own, "
+                "eval_dense_return_mean: before sparsification and action cost) reached the "
+                f"task's success threshold ({', '.join(sorted(thresholds))}) at some "
+                "evaluation, of the runs of the cell; median: the median first such step, an "
+                "unsolved run counting as never."
+            )
         return header, 1, columns, notes
     notes = [
         f"Cells: mean ± std (n=runs) of {args.metric} over the runs of each row and task; "

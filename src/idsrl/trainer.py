@@ -33,6 +33,7 @@ from idsrl.evaluation import (
 )
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
 from idsrl.learner import EnsembleLearner
+from idsrl.noise import noise_tensor
 from idsrl.precision import announce_precision, precision_mode, resolve_matmul_dtype
 from idsrl.records import Records
 from idsrl.resources import (
@@ -135,11 +136,14 @@ class Trainer:
         return run.metrics
 
     def act(self) -> np.ndarray:
-        """The next behaviour action in ``[-1, 1]^A``."""
+        """The next behaviour action in ``[-1, 1]^A``: uniform during the warm-up, then the
+        exploration rule's (with the episode's pink noise under ``action_noise='pink'``)."""
         if self.run.step < self.config.learning_starts:
             return self.run.rng.uniform(-1.0, 1.0, self.learner.act_dim)
         obs = torch.as_tensor(self.run.obs, dtype=torch.float32, device=self.device)
-        action = acting.explore_action(self.learner, obs, training=True)
+        noise = noise_tensor([self.run.action_noise], self.device)
+        action = acting.explore_action(self.learner, obs, training=True,
+                                       noise=None if noise is None else noise[0])  # fmt: skip
         return action.cpu().numpy().astype(np.float64)
 
     def env_step(self) -> None:

@@ -14,7 +14,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from idsrl.envs.cost import ActionCost, check_action_cost
 from idsrl.envs.sparse import DenseRewardInfo, SparseReward, check_threshold
+from idsrl.envs.tasks import resolve_success_threshold
 from idsrl.envs.thresholds import check_sparsity, describe_shipped, shipped_entry
 from idsrl.errors import ConfigError, EnvError
 
@@ -24,7 +26,7 @@ if TYPE_CHECKING:
 DMC_NAMESPACE = "dm_control"
 """Gymnasium namespace of the DeepMind Control Suite envs that ``shimmy`` registers."""
 
-DMC_EXTRA_HINT = "pip install 'shimmy[dm-control]'"
+DMC_EXTRA_HINT = "pip install 'shimmy[dm-control]' (idsrl's dmc extra: pip install -e '.[dmc]')"
 
 
 class Float32Observation(gym.ObservationWrapper[Any, Any, Any]):
@@ -162,20 +164,27 @@ def make_env(
     env_kwargs: dict[str, Any] | None = None,
     sparsity: float | None = None,
     sparse_threshold: float | None = None,
+    action_cost: float = 0.0,
     render_mode: str | None = None,
 ) -> gym.Env[Any, Any]:
-    """Build the Gymnasium env ``env_id`` for idsrl, optionally with a sparse reward.
+    """Build the Gymnasium env ``env_id`` for idsrl, optionally with a sparse reward and an
+    action cost.
 
     Any registered id with a bounded Box action space works (``dm_control/<domain>-<task>-v0``
-    too, when ``shimmy[dm-control]`` is installed). Observations come out as float32 arrays
+    too, when ``shimmy[dm-control]`` is installed; their ``unwrapped.np_random`` is made a
+    Gymnasium Generator, :mod:`idsrl.envs.dmc`). Observations come out as float32 arrays
     (a Dict of Boxes is flattened). Rewards are not scaled. ``info["dense_reward"]`` always
-    holds the env's original reward at every step.
+    holds the env's original reward at every step (before sparsification and the action
+    cost).
 
     Args:
         env_id: A Gymnasium id such as ``"Hopper-v5"`` (or ``"module:Id"``).
         env_kwargs: Keyword arguments passed to ``gymnasium.make``.
         sparsity: Use the shipped threshold calibrated for this sparsity (in (0, 1)).
         sparse_threshold: Use this tau explicitly (``r' = r if r >= tau else 0``).
+        action_cost: ``c >= 0``; when positive the reward (sparsified first, if sparse)
+            loses ``c * ||a||_2`` per step, ``a`` the action in the env's own units
+            (:class:`idsrl.envs.cost.ActionCost`).
         render_mode: Passed to ``gymnasium.make``.
 
     Raises:
@@ -183,13 +192,14 @@ def make_env(
             observations, bad kwargs, a missing dependency, or no shipped threshold.
         ConfigError: both ``sparsity`` and ``sparse_threshold``, or a value out of range.
     """
+    cost = check_action_cost(action_cost)
     kwargs = dict(env_kwargs or {})
     if "render_mode" in kwargs:
         raise ConfigError("pass render_mode as its own argument, not inside env_kwargs")
     tau = resolve_threshold(
         env_id, sparsity=sparsity, sparse_threshold=sparse_threshold, env_kwargs=kwargs
     )
-    _ensure_registered(env_id)
+    name = _ensure_registered(env_id)
     if render_mode is not None:  # some envs' constructors take no render_mode at all
         kwargs["render_mode"] = render_mode
     try:
@@ -198,24 +208,30 @@ def make_env(
         raise EnvError(f"{env_id} needs a dependency that is not installed: {exc}") from exc
     except TypeError as exc:
         raise EnvError(f"cannot build {env_id} with env_kwargs={env_kwargs or {}}: {exc}") from exc
+    if name.startswith(DMC_NAMESPACE + "/"):
+        from idsrl.envs.dmc import use_gymnasium_seeding  # imports shimmy: only here
+
+        use_gymnasium_seeding(env)
     try:
         _check_action_space(env_id, env.action_space)
         env = _box_observations(env_id, env)
     except EnvError:
         env.close()
         raise
-    if tau is not None:
-        return SparseReward(env, tau)
-    return DenseRewardInfo(env)
+    env = SparseReward(env, tau) if tau is not None else DenseRewardInfo(env)
+    if cost > 0.0:
+        env = ActionCost(env, cost)
+    return env
 
 
 def build_env(config: Config) -> gym.Env[Any, Any]:
-    """The env of a resolved config (sparsified if the config says so)."""
+    """The env of a resolved config (sparsified and with an action cost if it says so)."""
     return make_env(
         config.env,
         env_kwargs=config.env_kwargs,
         sparsity=config.sparsity,
         sparse_threshold=config.sparse_threshold,
+        action_cost=config.action_cost,
     )
 
 
@@ -253,6 +269,9 @@ def env_record(
     env_kwargs: Mapping[str, Any] | None,
     sparse_threshold: float | None,
     sparsity: float | None,
+    *,
+    action_cost: float = 0.0,
+    success_threshold: float | None = None,
 ) -> dict[str, Any]:
     """What a run's saved config records about its environment.
 
@@ -260,11 +279,19 @@ def env_record(
     ``sparse_threshold`` actually used (resolved from the shipped table when only
     ``sparsity`` is given; ``None`` for a dense env), ``sparsity``, ``threshold_source``
     (``"explicit"``, ``"shipped"`` or ``None``), the shipped entry's calibration ``steps`` and
-    ``seed`` when it came from the table, and the installed ``gymnasium`` and ``mujoco``
-    versions (``None`` when not installed; ``shimmy`` and ``dm_control`` too for
-    ``dm_control/`` ids).
+    ``seed`` when it came from the table, the ``action_cost``, the ``success_threshold``
+    actually used (``success_threshold`` when given, else the tasks table's for ``env_id``,
+    :mod:`idsrl.envs.tasks`; ``None`` when neither has one) with its
+    ``success_threshold_source`` (``"explicit"``, ``"shipped"`` or ``None``), and the
+    installed ``gymnasium`` and ``mujoco`` versions (``None`` when not installed; ``shimmy``
+    and ``dm_control`` too for ``dm_control/`` ids).
     """
     kwargs = dict(env_kwargs or {})
+    cost = check_action_cost(action_cost)
+    solved = resolve_success_threshold(env_id, success_threshold)
+    solved_source = (
+        None if solved is None else ("explicit" if success_threshold is not None else "shipped")
+    )
     tau = resolve_threshold(
         env_id, sparsity=sparsity, sparse_threshold=sparse_threshold, env_kwargs=kwargs
     )
@@ -276,6 +303,9 @@ def env_record(
         "sparsity": None if sparsity is None else float(sparsity),
         "threshold_source": source,
         "calibration": None,
+        "action_cost": cost,
+        "success_threshold": solved,
+        "success_threshold_source": solved_source,
         "versions": {"gymnasium": _version("gymnasium"), "mujoco": _version("mujoco")},
     }
     if source == "shipped" and sparsity is not None:
