@@ -23,7 +23,7 @@ def _torch_draw(role: str) -> Callable[[int], np.ndarray]:
 
 
 DRAWS: dict[str, Callable[[int], np.ndarray]] = {
-    **{role: _torch_draw(role) for role in ("weights", "noise", "replay", "masks")},
+    **{role: _torch_draw(role) for role in ("weights", "noise", "replay", "masks", "critic_prior")},
     "warmup": lambda s: seeding.numpy_generator(s, "warmup").random(PREFIX),
     "env": lambda s: np_random(seeding.int_seed(s, "env"))[0].random(PREFIX),
     "action_noise": lambda s: seeding.numpy_generator(s, "action_noise").random(PREFIX),

@@ -151,6 +151,14 @@ class Config:
     """'member': alpha_j log pi_j(a'|s') of the subset member j (the paper); 'own': of member i."""
     backup_temperature: float | None = None
     """SUNRISE's weighted Bellman backup w = sigmoid(-std*T)+0.5; 0 turns it off. Preset: 20."""
+    critic_prior_scale: float = 0.0
+    """beta of randomized prior functions (Osband, Aslanides and Cassirer, NeurIPS 2018): every
+    critic k (and its target) computes Q_k = f_k + beta * p_k, with p_k a network of the
+    critic's shapes, randomly initialised per critic from the seed's 'critic_prior' stream and
+    never trained (no gradient, no optimizer, no Polyak; saved in checkpoints); only f_k
+    learns. The prior keeps the members apart where there is no data, so their disagreement
+    (IDS's information term) does not vanish. The prior always runs in float32. 0: off (the
+    default); a remedy measured in issue 25."""
 
     # --- actor (SPEC §3) ------------------------------------------------------------------
     actor_q: Literal["own", "mean"] | None = None
@@ -314,6 +322,8 @@ def validate(c: Config) -> None:
     need(c.ids_lambda >= 0, f"ids_lambda must be >= 0, got {c.ids_lambda}")
     need(c.ids_eta >= 0, f"ids_eta must be >= 0, got {c.ids_eta}")
     need(c.ucb_lambda >= 0, f"ucb_lambda must be >= 0, got {c.ucb_lambda}")
+    need(c.critic_prior_scale >= 0, f"critic_prior_scale must be >= 0, got "
+         f"{c.critic_prior_scale}")  # fmt: skip
     need(c.ids_scale_horizon >= 1, f"ids_scale_horizon must be >= 1, got "
          f"{c.ids_scale_horizon}")  # fmt: skip
     need(c.ids_scale_floor > 0, f"ids_scale_floor must be > 0, got {c.ids_scale_floor}")

@@ -107,20 +107,27 @@ class EnsembleLearner:
         low: torch.dtype = getattr(torch, resolve_matmul_dtype(config.matmul_dtype, device))
         ref = config.compile  # torch.compile traces the plain-autograd forward
         n, e = self.s * self.n, self.s * self.num_critics
+        # Randomized prior functions (Config.critic_prior_scale): every critic's fixed prior
+        # network, drawn from the seed's own ``critic_prior`` stream (none when beta = 0).
+        beta = config.critic_prior_scale
         actors, critics = [], []
         for seed in self.seeds:
             # Each seed's initial weights are its single run's: actor, then critic, from the
             # seed's ``weights`` stream (idsrl.seeding).
             init = torch_generator(seed, "weights")
+            prior = torch_generator(seed, "critic_prior") if beta > 0 else None
             actors.append(EnsembleActor(self.n, obs_dim, act_dim, hidden, init, low, ref))
             critics.append(EnsembleCritic(self.num_critics, obs_dim, act_dim, hidden, init,
-                                          low, True, ref))  # fmt: skip
+                                          low, True, ref, beta, prior))  # fmt: skip
+        # The whole critic of several seeds and the target critic load their weights (and
+        # priors) from the critics above: their own initial draws are overwritten.
+        spare = torch.Generator().manual_seed(0)
         if self.s == 1:
             self.actor, self.critic = actors[0].to(device), critics[0].to(device)
         else:
-            spare = torch.Generator().manual_seed(0)  # overwritten below
             self.actor = EnsembleActor(n, obs_dim, act_dim, hidden, spare, low, ref)
-            self.critic = EnsembleCritic(e, obs_dim, act_dim, hidden, spare, low, True, ref)
+            self.critic = EnsembleCritic(e, obs_dim, act_dim, hidden, spare, low, True, ref,
+                                         beta, spare)  # fmt: skip
             for whole, parts in ((self.actor, actors), (self.critic, critics)):
                 whole.load_state_dict(
                     {
@@ -132,15 +139,18 @@ class EnsembleLearner:
             self.critic.to(device)
         # No bfloat16 shadow for the target critics: Polyak changes them every critic update
         # and the ensemble target uses a subset of them, cast on the fly.
+        # The target's prior is its online critic's (copied with the state dict, never
+        # changed: Polyak steps the trained weights only), so its Q is f_target + beta * p.
         self.target_critic = EnsembleCritic(e, obs_dim, act_dim, hidden, None, low, False,
-                                            ref).to(device)  # fmt: skip
+                                            ref, beta, spare).to(device)  # fmt: skip
         self.target_critic.load_state_dict(self.critic.state_dict())
         self.target_critic.requires_grad_(False)
         self.log_alpha = torch.full(
             (n,), float(torch.tensor(config.init_alpha).log()), device=device
         ).requires_grad_(True)
         self.actor_opt = self._optimizer(list(self.actor.parameters()), config.actor_lr)
-        self.critic_opt = self._optimizer(list(self.critic.parameters()), config.critic_lr)
+        # The trained part of the critics only (not the fixed priors).
+        self.critic_opt = self._optimizer(list(self.critic.net.parameters()), config.critic_lr)
         self.alpha_opt = self._optimizer([self.log_alpha], config.alpha_lr)
         # Noise for actions, target subsets and the dynamic-UTD coin, on the learner's
         # device: one generator per seed, its ``noise`` stream (as that seed's single run).

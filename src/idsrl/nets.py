@@ -347,7 +347,18 @@ class EnsembleActor(nn.Module):
 
 
 class EnsembleCritic(nn.Module):
-    """``E`` Q-networks ``Q(s, a)``; ``E = N * critics_per_member``, member-major order."""
+    """``E`` Q-networks ``Q(s, a)``; ``E = N * critics_per_member``, member-major order.
+
+    ``prior_scale`` beta > 0 (``Config.critic_prior_scale``): randomized prior functions
+    (Osband, Aslanides and Cassirer, NeurIPS 2018). Critic ``k`` computes ``Q_k = f_k + beta *
+    p_k``, where ``f_k`` is the trained MLP (:attr:`net`) and ``p_k`` (:attr:`prior`) an MLP of
+    the same shapes, randomly initialised from ``prior_generator`` (its own weights for every
+    critic) and never trained: its tensors take no gradient, are not in :attr:`net`'s
+    parameters (what the optimizer and Polyak see) and are saved in the state dict. The
+    gradient of ``Q_k`` with respect to the *action* does go through ``p_k`` (an actor
+    maximises the whole ``Q_k``). The prior always runs in float32 (it is small), whatever
+    ``matmul_dtype``. ``beta = 0`` (the default) builds no prior and draws nothing.
+    """
 
     def __init__(
         self,
@@ -359,21 +370,40 @@ class EnsembleCritic(nn.Module):
         matmul_dtype: torch.dtype = torch.float32,
         shadow: bool = True,
         reference: bool = False,
+        prior_scale: float = 0.0,
+        prior_generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
+        if prior_scale < 0:
+            raise ValueError(f"prior_scale must be >= 0, got {prior_scale}")
         self.net = EnsembleMLP(
             critics, obs_dim + act_dim, 1, hidden, generator, matmul_dtype, shadow
         )
         self._forward = self.net.reference_forward if reference else self.net
+        self.prior_scale = float(prior_scale)
+        self.prior: EnsembleMLP | None = None
+        if prior_scale > 0:
+            self.prior = EnsembleMLP(critics, obs_dim + act_dim, 1, hidden, prior_generator,
+                                     torch.float32, shadow=False)  # fmt: skip
+            self.prior.requires_grad_(False)
+        # Not a module attribute (as ``_forward`` is), so the state dict holds the prior once.
+        self._prior_reference = reference
 
     def forward(
         self, obs: Tensor, act: Tensor, index: Tensor | None = None, frozen: bool = False
     ) -> Tensor:
-        """``obs`` ``[B, obs]`` or ``[E, B, obs]``; ``act`` ``[E, B, A]`` -> Q ``[E, B]``."""
+        """``obs`` ``[B, obs]`` or ``[E, B, obs]``; ``act`` ``[E, B, A]`` -> Q ``[E, B]``
+        (``index``: those critics only, and their priors)."""
         if obs.dim() == 2:
             obs = obs.unsqueeze(0)
         obs = obs.expand(act.shape[0], *obs.shape[1:])
-        return self._forward(torch.cat([obs, act], dim=-1), index, frozen).squeeze(-1)
+        x = torch.cat([obs, act], dim=-1)
+        q = self._forward(x, index, frozen).squeeze(-1)
+        if self.prior is not None:
+            prior = self.prior.reference_forward if self._prior_reference else self.prior
+            p = prior(x, index, True).squeeze(-1)
+            q = q + self.prior_scale * p
+        return q
 
 
 @torch.no_grad()

@@ -23,6 +23,10 @@ Roles and who draws from them:
 - ``action_noise``: the pink noise sequences of the behaviour actions under
   ``action_noise='pink'`` (a NumPy ``Generator``; :mod:`idsrl.noise`). Appended last, so
   every earlier role keeps its stream.
+- ``critic_prior``: the fixed random prior networks of the critics under
+  ``critic_prior_scale > 0`` (a CPU ``torch.Generator``; :class:`idsrl.nets.EnsembleCritic`),
+  drawn once when the learner is built. Appended after ``action_noise``; with the prior off
+  nothing draws from it.
 
 The greedy evaluations keep their own fixed start states (``idsrl.evaluation.
 eval_start_seed``), so every evaluation of a run starts from the same states.
@@ -40,7 +44,8 @@ import torch
 
 #: The roles that draw random numbers, in spawn-key order (never reorder: the order is part
 #: of what a seed means).
-ROLES = ("weights", "noise", "replay", "masks", "warmup", "env", "global", "action_noise")
+ROLES = ("weights", "noise", "replay", "masks", "warmup", "env", "global", "action_noise",
+         "critic_prior")  # fmt: skip
 
 
 def seed_sequence(seed: int, role: str) -> np.random.SeedSequence:
