@@ -441,7 +441,8 @@ def _group_layout(
                 row.append(_final_cell(finals, args.digits))
             if any(run.threshold is not None for label in rows for run in groups.get(label, [])):
                 thresholds.update(
-                    f"{format_number(run.threshold, 0)} on {titles[task]}"
+                    f"{format_number(run.threshold, 0)} on "
+                    f"{renames.get(titles[task], titles[task])}"
                     for label in rows for run in groups.get(label, [])
                     if run.threshold is not None
                 )  # fmt: skip
