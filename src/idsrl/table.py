@@ -255,7 +255,8 @@ def _curve(path: Path, metric: str, group_by: tuple[str, ...]) -> dict[int, floa
 
 def _read(path: Path, metric: str, group_by: tuple[str, ...], also: str | None = None) -> _Run:
     try:
-        config = run_fields(json.loads((path / "config.json").read_text()))
+        record = json.loads((path / "config.json").read_text())
+        config = run_fields(record)
     except (ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"{path / 'config.json'} is not an idsrl run config ({exc})") from None
     if not isinstance(config, dict) or "env" not in config:
@@ -269,7 +270,7 @@ def _read(path: Path, metric: str, group_by: tuple[str, ...], also: str | None =
     label = " ".join(_label_part(k, config[k]) for k in group_by)
     seed = str(config.get("seed", path.name))
     extra = _curve(path, also, group_by) if also is not None else {}
-    threshold = run_success_threshold(json.loads((path / "config.json").read_text()))
+    threshold = run_success_threshold(record)
     returns = curve if metric == "eval_return_mean" else _curve(path, "eval_return_mean", ())
     dense = (
         _curve(path, "eval_dense_return_mean", ())
