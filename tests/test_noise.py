@@ -23,6 +23,8 @@ from idsrl.noise import (
     DEFAULT_LENGTH,
     PinkActionNoise,
     episode_length,
+    make_action_noise,
+    noise_streams,
     noise_tensor,
     powerlaw_sequences,
 )
@@ -153,9 +155,32 @@ def test_the_given_noise_is_the_policy_samples_noise() -> None:
         expected = torch.tanh(mean + log_std.exp() * eps).view(2)
     assert torch.equal(acting.explore_action(learner, obs, noise=eps), expected)
     assert not torch.equal(acting.explore_action(learner, obs), expected)  # white: a draw
-    ids = EnsembleLearner(resolve(Config(algo="ids", hidden_sizes=(16,))), 4, 2, CPU)
-    with pytest.raises(ValueError, match="does not sample"):
-        acting.explore_action(ids, obs, noise=eps)
+    with pytest.raises(ValueError, match="fits neither"):
+        acting.explore_action(learner, obs, noise=torch.zeros(3))
+
+
+@pytest.mark.parametrize(("algo", "k"), [("ids", 1), ("ids", 3), ("sunrise", 1)])
+def test_every_candidate_samples_with_its_own_slice_of_the_given_noise(algo: str, k: int) -> None:
+    """Under 'ids' and 'ucb' the given noise holds one action-sized slice per candidate
+    (member-major): the executed action is one of the candidates tanh(mean_n + std_n * eps_j)
+    built from those slices, and no generator draws."""
+    config = resolve(Config(algo=algo, env="Pendulum-v1", hidden_sizes=(16, 16),
+                            candidates_per_actor=k, action_noise="pink"))  # fmt: skip
+    learner = EnsembleLearner(config, 4, 2, CPU)
+    n = learner.n
+    obs = torch.linspace(-1, 1, 4)
+    eps = torch.as_tensor(np.random.default_rng(1).normal(size=n * k * 2), dtype=torch.float32)
+    with torch.no_grad():
+        mean, log_std = learner.actor(learner._per_seed(obs.view(1, 1, 4), n))  # [N, 1, 2]
+        cands = torch.tanh(mean + log_std.exp() * eps.view(n, k, 2)).reshape(n * k, 2)
+    before = learner.generator.get_state()
+    action = acting.explore_action(learner, obs, noise=eps)
+    assert torch.equal(learner.generator.get_state(), before)
+    assert any(torch.equal(action, c) for c in cands)
+    # Other noise, other candidates; a white-noise step draws from the generator.
+    assert not torch.equal(acting.explore_action(learner, obs, noise=-eps), action)
+    acting.explore_action(learner, obs)
+    assert not torch.equal(learner.generator.get_state(), before)
 
 
 def test_batched_acting_with_pink_noise_is_each_seeds_own() -> None:
@@ -245,3 +270,49 @@ def test_each_seed_of_sac_pink_is_its_lone_run(tmp_path: Path) -> None:
     for mine, alone in zip(both, lone, strict=True):
         assert comparable(mine.metrics) == comparable(alone.metrics)
     assert comparable(both[0].metrics) != comparable(both[1].metrics)
+
+
+def test_a_run_has_one_noise_stream_per_candidate() -> None:
+    env = make_env("Pendulum-v1")
+    assert noise_streams("sample", 8, 4) == 1
+    assert noise_streams("ucb", 5, 4) == 5
+    assert noise_streams("ids", 8, 3) == 24
+    with pytest.raises(ValueError, match="unknown exploration rule"):
+        noise_streams("greedy", 8, 1)
+    one = make_action_noise("pink", 2, env, 1)
+    many = make_action_noise("pink", 2, env, 1, streams=8)
+    assert one is not None and many is not None and many.act_dim == 8
+    one.new_episode()
+    many.new_episode()
+    assert one.current().shape == (1,) and many.current().shape == (8,)
+    assert make_action_noise("white", 2, env, 1, streams=8) is None
+
+
+@pytest.mark.parametrize("algo", ["ids", "sunrise"])
+def test_pink_candidates_train_resume_exactly_and_keep_each_seeds_numbers(
+    algo: str, tmp_path: Path
+) -> None:
+    pink = tiny(algo, tmp_path / "whole", action_noise="pink")
+    trainer = Trainer(pink)
+    rows = trainer.train()
+    assert sum(r["actor_updates"] for r in rows) > 0
+    noise = trainer.run.action_noise
+    members = trainer.learner.n
+    assert noise is not None and noise.act_dim == members * pink.candidates_per_actor * 1
+    white = Trainer(tiny(algo, tmp_path / "white"))
+    white.train()
+    assert white.run.action_noise is None
+    acts = (t.buffer.act[:STEPS] for t in (white, trainer))
+    sac_like, coloured = acts
+    assert torch.equal(sac_like[:STARTS], coloured[:STARTS])
+    assert (sac_like[STARTS:] != coloured[STARTS:]).float().mean() > 0.9
+    # Resume mid-episode.
+    out = tmp_path / "parts"
+    train(tiny(algo, out, steps=250, action_noise="pink"))
+    resumed = train(resume_config(out, steps=STEPS), resume=True)
+    assert [r for r in comparable(resumed.metrics) if r["step"] != 250] == comparable(rows)
+    # Several seeds per process: each its lone run.
+    both = train_seeds(tiny(algo, tmp_path / "both", seeds=(3, 4), action_noise="pink"))
+    assert comparable(both[0].metrics) == comparable(rows)
+    lone = train(tiny(algo, tmp_path / "lone4", seed=4, action_noise="pink"))
+    assert comparable(both[1].metrics) == comparable(lone.metrics)

@@ -314,3 +314,25 @@ def test_the_camera_follows_the_tracked_body(gl) -> None:
         assert hopper_pixels(followed) > hopper_pixels(still) // 2
     finally:
         env.close()
+
+
+def test_a_classic_control_task_renders_without_opengl(tmp_path: Path) -> None:
+    """MountainCar draws with pygame (the video extra), not MuJoCo: frames resized to the
+    asked size, and the episode is evaluate's."""
+    pytest.importorskip("pygame", reason="pygame is not installed (idsrl[video])")
+    config = Config(
+        algo="sac", env="MountainCarContinuous-v0", env_kwargs={"max_episode_steps": 12},
+        steps=30, learning_starts=20, eval_every=30, eval_episodes=1, hidden_sizes=(8, 8),
+        batch_size=8, buffer_size=100, progress=False, tensorboard=False, seed=0,
+        device="cpu", threads=1,
+    )  # fmt: skip
+    car = train(config).agent
+    path = tmp_path / "car.gif"
+    result = record_video(car, path, seed=3, width=WIDTH, height=HEIGHT)
+    assert result["return_mean"] == pytest.approx(
+        car.evaluate(episodes=1, seed=3)["eval_return_mean"]
+    )
+    assert result["length_mean"] == 12
+    frames = iio.imread(path, index=None)
+    assert frames.shape[1:] == (HEIGHT, WIDTH, 3)
+    assert 1 < frames.shape[0] <= result["frames"] == 13  # 30 fps: every frame kept

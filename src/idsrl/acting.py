@@ -37,18 +37,24 @@ def _candidates(
     learner: EnsembleLearner, obs: Tensor, k: int, given: Tensor | None = None
 ) -> _Proposals:
     """``k`` sampled actions from every actor of every seed at ``obs`` ``[S, 1, obs]``;
-    each seed draws its noise from its own generator, or, with ``given`` ``[S, A]`` (a
-    seed's pink noise of this step), every member of seed ``i`` samples with
-    ``given[i]`` and no generator draws."""
+    each seed draws its noise from its own generator, or, with ``given`` (each seed's pink
+    noise of this step) and no generator drawing: ``[S, A]``, every member of seed ``i``
+    samples with ``given[i]``; ``[S, N*k*A]``, candidate ``j`` (member-major) of seed ``i``
+    with ``given[i, j*A:(j+1)*A]``."""
     mean, log_std = learner.actor(learner._per_seed(obs, learner.n))  # [S*N, 1, A]
     if given is None:
         noise = torch.cat([
             torch.randn((learner.n, k, learner.act_dim), generator=g, device=learner.device)
             for g in learner.generators
         ])  # fmt: skip
-    else:
+    elif given.shape[1] == learner.act_dim:
         seeds, a = given.shape
         noise = given.view(seeds, 1, 1, a).expand(-1, learner.n, k, -1).reshape(-1, k, a)
+    elif given.shape[1] == learner.n * k * learner.act_dim:
+        noise = given.reshape(-1, k, learner.act_dim)
+    else:
+        raise ValueError(f"given noise of {given.shape[1]} values a seed fits neither one "
+                         f"action ({learner.act_dim}) nor {learner.n * k} candidates")  # fmt: skip
     pre_tanh = mean + log_std.exp() * noise
     actions = torch.tanh(pre_tanh).reshape(obs.shape[0], -1, learner.act_dim)
     return _Proposals(actions, pre_tanh, mean, log_std)
@@ -76,11 +82,12 @@ def explore_action(
     adds the step's diagnostics to ``learner.acting_stats`` (on the device; no random
     numbers are drawn and the action is the same either way).
 
-    ``noise``: ``[A]``, the sampling noise of this step (``explore='sample'`` only): the
-    action is ``tanh(mean + std * noise)`` of the chosen member, instead of an i.i.d.
-    ``N(0, 1)`` draw of the learner's generator (the training loop passes the run's pink
-    noise under ``action_noise='pink'``, :mod:`idsrl.noise`; without it, e.g.
-    ``Agent.act(explore=True)``, a policy sample is white noise whatever the config).
+    ``noise``: the sampling noise of this step instead of i.i.d. ``N(0, 1)`` draws of the
+    learner's generator: ``[A]`` under ``explore='sample'`` (the action is
+    ``tanh(mean + std * noise)`` of the chosen member), ``[N*k*A]`` under ``'ids'`` (k = 1
+    under ``'ucb'``), one slice per candidate, member-major (the training loop passes the
+    run's pink noise under ``action_noise='pink'``, :mod:`idsrl.noise`; without it, e.g.
+    ``Agent.act(explore=True)``, the samples are white noise whatever the config).
     """
     given = None if noise is None else noise.unsqueeze(0)
     return explore_actions(learner, obs.unsqueeze(0), training, given)[0]
@@ -92,23 +99,20 @@ def explore_actions(
 ) -> Tensor:
     """:func:`explore_action` for every seed of a (batched) learner at once: ``obs``
     ``[S, obs_dim]`` (seed ``i``'s observation in row ``i``) -> actions ``[S, A]``; ``noise``
-    ``[S, A]``, each seed's sampling noise of this step, or None. The network passes are
-    batched over the seeds; each seed's rule, random numbers, running scale and diagnostics
-    are its own."""
+    ``[S, A]`` or ``[S, N*k*A]``, each seed's sampling noise of this step, or None. The
+    network passes are batched over the seeds; each seed's rule, random numbers, running
+    scale and diagnostics are its own."""
     c = learner.config
     seeds = obs.shape[0]
     obs = obs.unsqueeze(1)  # [S, 1, obs]
     chosen: list[Tensor] = []
-    if noise is not None and c.explore != "sample":
-        raise ValueError(f"given action noise colours policy sampling (explore='sample'); "
-                         f"explore={c.explore!r} does not sample")  # fmt: skip
     if c.explore == "sample":
         members = [torch.randint(learner.n, (), generator=g, device=learner.device)
                    for g in learner.generators]  # fmt: skip
         props = _candidates(learner, obs, 1, noise)
         chosen = members
     elif c.explore == "ids":
-        props = _candidates(learner, obs, c.candidates_per_actor)
+        props = _candidates(learner, obs, c.candidates_per_actor, noise)
         q = _critic_values(learner, obs, props.actions)
         for i in range(seeds):
             mu, var = fm.ensemble_mean_var(q[i], dim=0)
@@ -124,7 +128,7 @@ def explore_actions(
                 _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i],
                                c.ids_lambda, (delta, info), s)  # fmt: skip
     elif c.explore == "ucb":
-        props = _candidates(learner, obs, 1)
+        props = _candidates(learner, obs, 1, noise)
         q = _critic_values(learner, obs, props.actions)
         for i in range(seeds):
             chosen.append(fm.ucb_scores(q[i], c.ucb_lambda).argmax())

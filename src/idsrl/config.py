@@ -168,15 +168,18 @@ class Config:
     explore: Literal["ids", "ucb", "sample"] | None = None
     """Behaviour rule: 'ids' (eqs. 3-6), 'ucb' (SUNRISE) or 'sample' (a member's policy)."""
     action_noise: Literal["white", "pink"] | None = None
-    """Noise of the behaviour actions sampled from a policy (explore='sample'): 'white'
-    i.i.d. N(0, 1) draws (SAC), or 'pink': tanh(mean + std * eps_t) at step t of an episode,
-    eps one Gaussian sequence per episode and action dimension with a 1/f power spectrum
-    (beta = 1) and unit variance at every step (Eberhard et al., ICLR 2023), as long as the
-    env's time limit (1000 steps without one; a longer episode goes on with a fresh one),
-    drawn anew at every episode start by idsrl.noise (our own FFT generator: Timmer and
-    Koenig's method, as in the colorednoise package, exactly normalised) from the seed's
-    'action_noise' stream, and checkpointed with the run. The warm-up's uniform actions and
-    the greedy evaluation are unchanged. Preset: white; sac-pink pink."""
+    """Noise of the behaviour actions sampled from the policies: 'white' i.i.d. N(0, 1)
+    draws, or 'pink': tanh(mean + std * eps_t) at step t of an episode, eps one Gaussian
+    sequence per episode and action dimension with a 1/f power spectrum (beta = 1) and unit
+    variance at every step (Eberhard et al., ICLR 2023), as long as the env's time limit
+    (1000 steps without one; a longer episode goes on with a fresh one), drawn anew at every
+    episode start by idsrl.noise (our own FFT generator: Timmer and Koenig's method, as in the
+    colorednoise package, exactly normalised) from the seed's 'action_noise' stream, and
+    checkpointed with the run. Under explore='sample' the chosen member samples with it;
+    under 'ids' and 'ucb' every candidate (each of the k samples of each of the N actors)
+    has a sequence of its own, so each candidate follows a correlated path through the
+    episode (a remedy of issue 25). The warm-up's uniform actions and the greedy evaluation
+    are unchanged. Preset: white; sac-pink pink."""
     candidates_per_actor: int = 1
     """k: actions each actor proposes per step (K = k*N candidates). 1: k = 4 did worse on
     sparse Hopper-v5 at eta 10 (docs/results/sensitivity/)."""
@@ -368,11 +371,6 @@ def validate(c: Config) -> None:
             "target_subset equal to critics_per_member (the std is over all 2N target values)",
         )
     need(c.action_cost >= 0, f"action_cost must be >= 0, got {c.action_cost}")
-    need(
-        c.action_noise != "pink" or c.explore == "sample",
-        f"action_noise='pink' colours the noise of policy sampling (explore='sample'); "
-        f"explore={c.explore!r} does not sample",
-    )
     if c.sparsity is not None:
         need(0 < c.sparsity < 1, f"sparsity must be in (0, 1), got {c.sparsity}")
         need(c.sparse_threshold is None, "give either sparsity or sparse_threshold, not both")

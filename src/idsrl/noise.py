@@ -133,20 +133,41 @@ class PinkActionNoise:
         self.exponent = float(state["exponent"])
 
 
+def noise_streams(explore: str, num_members: int, candidates_per_actor: int) -> int:
+    """How many action-sized noise sequences a behaviour step of the rule ``explore`` uses:
+    1 for ``'sample'`` (the chosen member samples with it), one per candidate for the rules
+    that choose among candidates: N for ``'ucb'``, k*N for ``'ids'``."""
+    if explore == "sample":
+        return 1
+    if explore == "ucb":
+        return num_members
+    if explore == "ids":
+        return num_members * candidates_per_actor
+    raise ValueError(f"unknown exploration rule {explore!r}")
+
+
 def make_action_noise(
-    action_noise: str | None, seed: int, env: gym.Env[Any, Any], act_dim: int
+    action_noise: str | None,
+    seed: int,
+    env: gym.Env[Any, Any],
+    act_dim: int,
+    streams: int = 1,
 ) -> PinkActionNoise | None:
-    """The run's pink noise under ``config.action_noise == "pink"``; None for white noise
-    (the learner's i.i.d. draws, as before)."""
+    """The run's pink noise under ``config.action_noise == "pink"``, ``streams`` sequences of
+    ``act_dim`` dimensions each (:func:`noise_streams`; stream-major in a step's values);
+    None for white noise (the learner's i.i.d. draws, as before). One stream draws exactly
+    what the single sequence of ``sac-pink`` always drew."""
     if action_noise != "pink":
         return None
-    return PinkActionNoise(seed, act_dim, episode_length(env))
+    if streams < 1:
+        raise ValueError(f"pink noise needs at least one stream, got {streams}")
+    return PinkActionNoise(seed, streams * act_dim, episode_length(env))
 
 
 def noise_tensor(noises: list[PinkActionNoise | None], device: torch.device) -> Tensor | None:
     """The current step's noise of every run (seed ``i``'s in row ``i``) as a float32
-    ``[S, act_dim]`` tensor on ``device``, what :func:`idsrl.acting.explore_actions` takes;
-    None when the runs act with white noise."""
+    ``[S, streams * act_dim]`` tensor on ``device``, what
+    :func:`idsrl.acting.explore_actions` takes; None when the runs act with white noise."""
     if all(n is None for n in noises):
         return None
     rows = []

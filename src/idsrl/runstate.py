@@ -29,7 +29,7 @@ from idsrl.config import Config, to_json_dict
 from idsrl.errors import CheckpointError, ConfigError, EnvError
 from idsrl.evaluation import MEAN_STATS, HostStats
 from idsrl.learner import EnsembleLearner
-from idsrl.noise import make_action_noise
+from idsrl.noise import make_action_noise, noise_streams
 from idsrl.records import METRIC_FIELDS
 from idsrl.seeding import int_seed, numpy_generator
 
@@ -70,7 +70,11 @@ class RunState:
         self.obs: np.ndarray
         # Pink behaviour noise (None under white noise): a new sequence with every episode.
         act_dim = int(np.prod(env.action_space.shape or (1,)))
-        self.action_noise = make_action_noise(config.action_noise, config.seed, env, act_dim)
+        assert config.explore is not None and config.num_members is not None
+        streams = noise_streams(config.explore, config.num_members, config.candidates_per_actor)
+        self.action_noise = make_action_noise(
+            config.action_noise, config.seed, env, act_dim, streams
+        )
         self.episode = self._start_episode(reset_seed=int_seed(config.seed, "env"))
 
     # --- episodes --------------------------------------------------------------------------
