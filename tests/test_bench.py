@@ -13,7 +13,8 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from idsrl import acting
-from idsrl.bench import BenchArgs, matmul_free_ceiling, run_bench, seed_cost_fit, step_split
+from idsrl.bench import BenchArgs, matmul_free_ceiling, seed_cost_fit, step_split
+from idsrl.bench_run import run_bench
 from idsrl.buffer import Batch
 from idsrl.config import ALGOS, Config, resolve
 from idsrl.flops import (

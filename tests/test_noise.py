@@ -233,15 +233,15 @@ def test_sac_pink_trains_and_acts_otherwise_than_sac() -> None:
     runs = {}
     for algo in ("sac", "sac-pink"):
         trainer = Trainer(tiny(algo))
-        rows = trainer.train()
+        (rows,) = trainer.train()
         assert sum(r["actor_updates"] for r in rows) > 0
         assert all(math.isfinite(r["eval_return_mean"]) for r in rows)
         runs[algo] = trainer
-    assert runs["sac"].run.action_noise is None
-    noise = runs["sac-pink"].run.action_noise
+    assert runs["sac"].runs[0].action_noise is None
+    noise = runs["sac-pink"].runs[0].action_noise
     assert noise is not None and noise.length == 200
     assert noise.position == STEPS % 200 == 0  # two whole episodes, a third just begun
-    sac, pink = (runs[a].buffer.act[:STEPS] for a in ("sac", "sac-pink"))
+    sac, pink = (runs[a].buffers[0].act[:STEPS] for a in ("sac", "sac-pink"))
     # The warm-up's uniform actions are the same; the behaviour actions are not.
     assert torch.equal(sac[:STARTS], pink[:STARTS])
     assert (sac[STARTS:] != pink[STARTS:]).float().mean() > 0.9
@@ -294,15 +294,15 @@ def test_pink_candidates_train_resume_exactly_and_keep_each_seeds_numbers(
 ) -> None:
     pink = tiny(algo, tmp_path / "whole", action_noise="pink")
     trainer = Trainer(pink)
-    rows = trainer.train()
+    (rows,) = trainer.train()
     assert sum(r["actor_updates"] for r in rows) > 0
-    noise = trainer.run.action_noise
+    noise = trainer.runs[0].action_noise
     members = trainer.learner.n
     assert noise is not None and noise.act_dim == members * pink.candidates_per_actor * 1
     white = Trainer(tiny(algo, tmp_path / "white"))
     white.train()
-    assert white.run.action_noise is None
-    acts = (t.buffer.act[:STEPS] for t in (white, trainer))
+    assert white.runs[0].action_noise is None
+    acts = (t.buffers[0].act[:STEPS] for t in (white, trainer))
     sac_like, coloured = acts
     assert torch.equal(sac_like[:STARTS], coloured[:STARTS])
     assert (sac_like[STARTS:] != coloured[STARTS:]).float().mean() > 0.9

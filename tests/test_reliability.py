@@ -193,9 +193,9 @@ def _corrupt(path: Path, how: str) -> None:
 def test_corrupt_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, how: str) -> None:
     out = tmp_path / "run"
     trainer = Trainer(cfg(out))
-    trainer.save_checkpoint()
-    trainer.step = 5  # only the file name and step differ; enough to test the fallback
-    trainer.save_checkpoint()
+    trainer.save_checkpoints()
+    trainer.runs[0].step = 5  # only the file name and step differ; enough to test the fallback
+    trainer.save_checkpoints()
     older, newer = sorted(list_checkpoints(out))
     _corrupt(newer, how)
     with pytest.raises(CheckpointError):
@@ -219,13 +219,13 @@ def test_checkpoints_that_pickled_the_episode_in_the_trainer_module_still_load(
     # Save as the code before idsrl.runstate did (old runs' checkpoints hold this name).
     EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.trainer", "_EpisodeState"
     try:
-        path = trainer.save_checkpoint()
+        (path,) = trainer.save_checkpoints()
     finally:
         EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.runstate", "EpisodeState"
     assert path is not None and b"_EpisodeState" in path.read_bytes()
     resumed = Trainer(cfg(out), resume=True)
-    assert resumed.step == 7 and isinstance(resumed.run.episode, EpisodeState)
-    assert np.array_equal(resumed.run.obs, trainer.run.obs)
+    assert resumed.step == 7 and isinstance(resumed.runs[0].episode, EpisodeState)
+    assert np.array_equal(resumed.runs[0].obs, trainer.runs[0].obs)
 
 
 def test_resume_after_a_corrupt_newest_checkpoint_is_still_exact(
@@ -313,13 +313,13 @@ def test_overflowing_critics_stop_the_run_at_the_first_bad_update(tmp_path: Path
 def test_no_checkpoint_is_written_from_non_finite_parameters(tmp_path: Path) -> None:
     out = tmp_path / "run"
     trainer = Trainer(cfg(out))
-    trainer.save_checkpoint()
+    trainer.save_checkpoints()
     good = list_checkpoints(out)[0].read_bytes()
     with torch.no_grad():
         next(trainer.learner.critic.parameters()).view(-1)[0] = float("inf")
-    trainer.step = 7
+    trainer.runs[0].step = 7
     with pytest.raises(NonFiniteError, match=r"non-finite parameter critic\.\S+ at step 7"):
-        trainer.save_checkpoint()
+        trainer.save_checkpoints()
     assert [p.name for p in list_checkpoints(out)] == ["checkpoint-0000000000.pt"]
     assert list_checkpoints(out)[0].read_bytes() == good
     assert _report(out)["parameters"]

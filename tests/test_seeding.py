@@ -90,7 +90,7 @@ def test_a_run_draws_every_role_from_its_own_stream() -> None:
                     bootstrap_prob=0.5, progress=False, tensorboard=False)  # fmt: skip
     trainer = Trainer(config)
     try:
-        learner, buffer, run = trainer.learner, trainer.buffer, trainer.run
+        learner, buffer, run = trainer.learner, trainer.buffers[0], trainer.runs[0]
         noise = seeding.torch_generator(3, "noise")
         assert torch.equal(learner.generator.get_state(), noise.get_state())
         assert torch.equal(buffer.generator.get_state(),
@@ -105,5 +105,4 @@ def test_a_run_draws_every_role_from_its_own_stream() -> None:
         first = torch.rand(w.shape, generator=seeding.torch_generator(3, "weights"))
         torch.testing.assert_close(w.detach(), (first * 2 - 1) * bound)
     finally:
-        trainer.env.close()
-        trainer.eval_env.close()
+        trainer.close()

@@ -4,9 +4,8 @@ The public API: :func:`train`, :func:`train_seeds` (several seeds in one process
 :class:`Agent` (``Agent.load``, ``agent.act``, ``agent.evaluate``) and :class:`Config`.
 """
 
-from idsrl.agent import Agent, TrainResult, train
+from idsrl.agent import Agent, TrainResult, train, train_seeds
 from idsrl.config import ALGOS, Config
-from idsrl.multiseed import train_seeds
 
 __all__ = ["ALGOS", "Agent", "Config", "TrainResult", "train", "train_seeds"]
 __version__ = "0.1.0"

@@ -1,5 +1,5 @@
-"""The public API: ``train(config)``, ``Agent.load(path)``, ``agent.act(obs)``,
-``agent.save(path)``."""
+"""The public API: ``train(config)``, ``train_seeds(config)``, ``Agent.load(path)``,
+``agent.act(obs)``, ``agent.evaluate()``, ``agent.save(path)``."""
 
 from __future__ import annotations
 
@@ -30,21 +30,10 @@ from idsrl.evaluation import eval_start_seed, evaluate_policy
 from idsrl.io import run_lock
 from idsrl.learner import EnsembleLearner
 from idsrl.resources import resolve_device
+from idsrl.rundir import check_run_dirs, clear_run, resume_config, run_configs
 from idsrl.trainer import Trainer
 
-# Fields a resumed run may change; any other difference would make it a different run.
-RESUMABLE_CHANGES = frozenset(
-    {
-        "steps",
-        "progress",
-        "tensorboard",
-        "device",
-        "out",
-        "checkpoint_every",
-        "compile",
-        "threads",
-    }
-)
+__all__ = ["Agent", "TrainResult", "resume_config", "train", "train_seeds"]
 
 
 class Agent:
@@ -240,100 +229,59 @@ class TrainResult:
 
 def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> TrainResult:
     """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
-    resolved = resolve(config)
-    if resolved.seeds is not None:
+    if config.seeds is not None:
         raise ConfigError("config.seeds trains several runs: call idsrl.train_seeds(config), "
                           "which returns one TrainResult per seed")  # fmt: skip
-    run_dir = None if resolved.out is None else Path(resolved.out)
+    return _train(config, resume=resume, overwrite=overwrite)[0]
+
+
+def train_seeds(
+    config: Config, *, resume: bool = False, overwrite: bool = False
+) -> list[TrainResult]:
+    """Train (or resume) the runs of ``config.seeds`` in one process, run ``k`` in
+    ``OUT/seed<k>``; returns one :class:`TrainResult` per seed, each its lone run's."""
+    if config.seeds is None:
+        raise ConfigError("train_seeds needs config.seeds; call idsrl.train(config) for one run")
+    return _train(config, resume=resume, overwrite=overwrite)
+
+
+def _train(config: Config, *, resume: bool, overwrite: bool) -> list[TrainResult]:
+    """The runs of ``config`` (one, or one per seed of ``config.seeds``) in one process."""
+    resolved = resolve(config)
+    configs = run_configs(resolved)
+    dirs = [None if c.out is None else Path(c.out) for c in configs]
     with contextlib.ExitStack() as stack:
-        # One process per run directory: locked now if it exists, else once it is created.
-        locked = run_dir is not None and run_dir.is_dir()
-        if locked:
-            assert run_dir is not None
-            stack.enter_context(run_lock(run_dir))
+        # One process per run directory: those that exist are locked now, the others once
+        # everything is built, so that a config that fails to build creates no directory.
+        locked = [d is not None and d.is_dir() for d in dirs]
+        for d, lock in zip(dirs, locked, strict=True):
+            if d is not None and lock:
+                stack.enter_context(run_lock(d))
         loaded = None
-        if run_dir is not None:
-            loaded = _check_run_dir(run_dir, resolved, resume=resume, overwrite=overwrite)
+        if all(d is not None for d in dirs):
+            loaded = check_run_dirs(dirs, configs, resume=resume, overwrite=overwrite)
         if loaded is not None and resolved.matmul_dtype == "auto":
             # A resumed run keeps the precision it was started with.
-            saved_dtype = loaded[0]["config"].get("matmul_dtype", "float32")
+            saved_dtype = loaded[0][0]["config"].get("matmul_dtype", "float32")
             resolved = dataclasses.replace(resolved, matmul_dtype=saved_dtype)
-        # Build everything (env, networks, replay) before touching the run directory, so that
-        # a config that fails here leaves an existing run as it was (and creates no directory).
-        trainer = Trainer(resolved, resume=resume, resume_state=loaded)
+        # Build everything (envs, networks, replay) before touching the run directories, so
+        # that a config that fails here leaves an existing run as it was.
+        trainer = Trainer(resolved, resume=resume, loaded=loaded)
         try:
-            if run_dir is not None and not locked:
-                stack.enter_context(run_lock(run_dir))
-            if run_dir is not None and overwrite and not resume:
-                _clear_run(run_dir)
+            for d, lock in zip(dirs, locked, strict=True):
+                if d is not None and not lock:
+                    d.mkdir(parents=True, exist_ok=True)
+                    stack.enter_context(run_lock(d))
+            if overwrite and not resume:
+                for d in dirs:
+                    if d is not None:
+                        clear_run(d)
             metrics = trainer.train()
         finally:
-            trainer.env.close()
-            trainer.eval_env.close()
-    assert isinstance(trainer.env.action_space, gym.spaces.Box)
-    return TrainResult(Agent(trainer.learner, trainer.env.action_space), metrics, run_dir)
-
-
-def _check_run_dir(
-    run_dir: Path, config: Config, *, resume: bool, overwrite: bool
-) -> tuple[dict[str, Any], Path] | None:
-    """Refuse a run directory that cannot be used; on resume, return its latest checkpoint."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ConfigError(f"the run directory {run_dir} exists and is not a directory")
-    has_run = any((run_dir / name).exists() for name in RUN_FILES)
-    if resume:
-        _check_resumable(run_dir)
-        loaded = load_latest(run_dir)
-        saved = resolve(from_json_dict(loaded[0]["config"]))
-        _check_same_run(saved, config)
-        return loaded
-    if has_run and not overwrite:
-        raise ConfigError(
-            f"{run_dir} already holds a run; pass --resume to continue it or --overwrite to "
-            "replace it"
-        )
-    return None
-
-
-def _check_resumable(run_dir: Path) -> None:
-    if not (run_dir / "checkpoints").is_dir():
-        has_run = any((run_dir / name).exists() for name in RUN_FILES)
-        hint = (
-            " (the run stopped before its first checkpoint; start it again with --overwrite)"
-            if has_run
-            else ""
-        )
-        raise ConfigError(f"nothing to resume in {run_dir}: it has no checkpoints/{hint}")
-
-
-#: What a run writes in its directory (``--overwrite`` deletes exactly these).
-RUN_FILES = ("checkpoints", "tb", "metrics.csv", "config.json", "nonfinite.json")
-
-
-def _clear_run(run_dir: Path) -> None:
-    import shutil
-
-    for name in RUN_FILES:
-        path = run_dir / name
-        if path.is_dir():
-            shutil.rmtree(path)
-        else:
-            path.unlink(missing_ok=True)
-
-
-def _check_same_run(saved: Config, new: Config) -> None:
-    a, b = dataclasses.asdict(saved), dataclasses.asdict(new)
-    if b["matmul_dtype"] == "auto":  # auto on resume: keep the run's precision
-        b["matmul_dtype"] = a["matmul_dtype"]
-    changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_CHANGES)
-    if changed:
-        details = ", ".join(f"{k}: {a[k]!r} -> {b[k]!r}" for k in changed)
-        raise ConfigError(f"the resumed config differs from the saved run in {details}")
-
-
-def resume_config(run_dir: str | Path, **changes: Any) -> Config:
-    """The saved config of a run, with ``changes`` (e.g. ``steps=...``) applied."""
-    _check_resumable(Path(run_dir))
-    state = load_latest(Path(run_dir))[0]
-    config = from_json_dict(state["config"])
-    return dataclasses.replace(config, out=Path(run_dir), **changes)
+            trainer.close()
+    space = trainer.envs[0].action_space
+    assert isinstance(space, gym.spaces.Box)
+    return [
+        TrainResult(Agent(trainer.learner.lone(i, c), space), rows, d)
+        for i, (c, rows, d) in enumerate(zip(trainer.configs, metrics, dirs, strict=True))
+    ]

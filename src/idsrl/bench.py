@@ -9,17 +9,16 @@ counted analytically from the network shapes and the realised update-to-data rat
 with the rate of a batched matmul at the ensemble's shapes measured in the same process, one
 untimed bmm after every timed step (:class:`MatmulProbe`), so that both see the same load
 on a shared machine. Stable-Baselines3 SAC, when installed, is timed beside idsrl SAC
-(:mod:`idsrl.bench_sb3`). SPEC §7.
+(:mod:`idsrl.bench_sb3`); :mod:`idsrl.bench_run` runs them all and prints the table.
+SPEC §7.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import statistics
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -35,9 +34,8 @@ from idsrl.flops import (
     critic_update_flops,
     env_step_flops,
 )
-from idsrl.io import atomic_write_bytes
-from idsrl.precision import hardware_record, onednn_bf16
-from idsrl.resources import resolve_device, synchronize
+from idsrl.precision import onednn_bf16
+from idsrl.resources import synchronize
 
 # --- the machine's matmul rate --------------------------------------------------------------
 
@@ -83,16 +81,6 @@ class MatmulProbe:
     @property
     def rate(self) -> float:
         return self.flops / statistics.median(self.times)
-
-
-def measure_matmul_rate(
-    members: int, rows: int, width: int, device: torch.device, repeats: int = 15
-) -> float:
-    """FLOP/s of the ensemble's hidden-layer bmm: the median of ``repeats`` timed calls."""
-    probe = MatmulProbe(members, rows, width, device)
-    for _ in range(repeats):
-        probe.sample()
-    return probe.rate
 
 
 # --- the benchmark --------------------------------------------------------------------------
@@ -189,7 +177,7 @@ class AlgoTimer:
         for _ in range(args.warmup):
             trainer.env_step()
             trainer.update()
-        obs_dim, act_dim = env_dims(trainer.env)
+        obs_dim, act_dim = env_dims(trainer.envs[0])
         self.shapes = Shapes.of(trainer.config, obs_dim, act_dim)
         width = max(args.hidden_sizes)
         self.matmul_dtype = trainer.config.matmul_dtype  # resolved ("auto" never)
@@ -281,13 +269,6 @@ def seed_cost_fit(lone_step_s: float, batched_step_s: float, seeds: int) -> tupl
     return lone_step_s - per_seed, per_seed
 
 
-def bench_algo(args: BenchArgs, algo: Algo, **changes: Any) -> dict[str, Any]:
-    """Time ``args.steps`` training steps of ``algo``; returns one result row."""
-    timer = AlgoTimer(args, algo, **changes)
-    timer.run(args.steps)
-    return timer.row()
-
-
 class Timer(Protocol):
     """What :func:`bench_rounds` alternates: blocks of training steps, then a result row."""
 
@@ -331,14 +312,14 @@ def bench_rounds(
 
 
 class SeedsTimer:
-    """A :class:`~idsrl.multiseed.SeedsTrainer` of ``seeds`` seeds, filled and warmed up
+    """A :class:`~idsrl.trainer.Trainer` of ``seeds`` seeds, filled and warmed up
     like :class:`AlgoTimer`; :meth:`run` returns the env steps of all seeds per second."""
 
     def __init__(self, args: BenchArgs, algo: Algo, seeds: int, **changes: Any) -> None:
-        from idsrl.multiseed import SeedsTrainer
+        from idsrl.trainer import Trainer
 
         chosen = tuple(range(args.seed, args.seed + seeds))
-        self.trainer = trainer = SeedsTrainer(bench_config(args, algo, seeds=chosen, **changes))
+        self.trainer = trainer = Trainer(bench_config(args, algo, seeds=chosen, **changes))
         while trainer.step < trainer.config.learning_starts:
             trainer.env_step()
         for _ in range(args.warmup):
@@ -390,121 +371,3 @@ def bench_seeds(args: BenchArgs, algo: Algo, matmul_dtype: str) -> dict[str, Any
         "per_seed_s": per_seed,
         "ratio_ceiling": math.inf if per_seed <= 0 else lone_step / per_seed,
     }  # fmt: skip
-
-
-def format_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The printed table: one line per algorithm."""
-    head = (
-        f"{'algo':<10} {'precision':<13} {'steps/s':>8} {'UTD':>5} {'GFLOP/step':>10} "
-        f"{'GFLOP/s':>8} "
-        f"{'matmul GFLOP/s':>14} {'fraction':>8} {'env+act ms':>10} {'update ms':>9} "
-        f"{'matmul ms':>9} {'other ms':>8}"
-    )
-    lines = [head, "-" * len(head)]
-    for r in rows:
-        if "flops_per_step" not in r:
-            lines.append(f"{r['algo']:<10} {'float32':<13} {r['steps_per_s']:>8.2f}")
-            continue
-        lines.append(
-            f"{r['algo']:<10} {r.get('precision_mode', r['matmul_dtype']):<13} "
-            f"{r['steps_per_s']:>8.2f} {r['utd']:>5.2f} "
-            f"{r['flops_per_step'] / 1e9:>10.3f} {r['achieved_gflops']:>8.1f} "
-            f"{r['matmul_gflops']:>14.1f} {r['fraction_of_matmul']:>8.1%} "
-            f"{r['env_and_acting_s_per_step'] * 1e3:>10.2f} {r['update_s_per_step'] * 1e3:>9.1f} "
-            f"{r['matmul_s_per_step'] * 1e3:>9.1f} {r['other_s_per_step'] * 1e3:>8.1f}"
-        )
-    return "\n".join(lines)
-
-
-def run_bench(args: BenchArgs) -> dict[str, Any]:
-    """Benchmark every algorithm of ``args``; prints the table, writes JSON, returns it."""
-    for name in ("steps", "rounds"):
-        if getattr(args, name) < 1:
-            raise ConfigError(f"bench --{name} must be at least 1, got {getattr(args, name)}")
-    if args.seeds < 1:
-        raise ConfigError(f"bench --seeds must be at least 1, got {args.seeds}")
-    for name in ("fill", "warmup", "threads"):
-        if getattr(args, name) < 0:
-            raise ConfigError(f"bench --{name} must be >= 0, got {getattr(args, name)}")
-    from idsrl import bench_sb3  # imports this module: here, not at the top
-
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
-    paired = args.sb3 and "sac" in args.algos and bench_sb3.sb3_available()
-    rows: list[dict[str, Any]] = []
-    peer: dict[str, Any] | None = None
-    for algo in args.algos:
-        sb3 = bench_sb3.SB3Timer(args) if algo == "sac" and paired else None
-        algo_rows, algo_peer = bench_rounds(args, algo, sb3)
-        rows += algo_rows
-        peer = algo_peer or peer
-    if args.sb3 and not paired:
-        peer = bench_sb3.bench_sb3(args)
-    several = len(matmul_dtypes(args)) > 1
-    settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
-    settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes),
-                    matmul_dtype=list(matmul_dtypes(args)))  # fmt: skip
-    result = {
-        "settings": settings,
-        "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "hardware": hardware_record(resolve_device(args.device)),
-        "results": {
-            (f"{r['algo']}/{r['matmul_dtype']}" if several else r["algo"]): r for r in rows
-        },
-        "sb3_sac": peer,
-    }
-    print(format_table(rows + ([peer] if peer is not None else [])))
-    for r in rows:
-        if "ratio_to_first" in r:
-            q = r["round_ratios"]
-            print(
-                f"{r['algo']} {r['matmul_dtype']} / {rows[0]['matmul_dtype']} steps/s: "
-                f"{r['ratio_to_first']:.2f} (median of {len(q)} alternating rounds of "
-                f"{args.steps} steps; min {min(q):.2f}, max {max(q):.2f})"
-            )
-            first = next(f for f in rows if f["algo"] == r["algo"])
-            ceiling = matmul_free_ceiling(1.0 / first["steps_per_s"], r["other_s_per_step"])
-            print(
-                f"  {r['algo']} {r['matmul_dtype']}: matmuls at the probe rate "
-                f"{r['matmul_s_per_step'] * 1e3:.1f} ms of a {1e3 / r['steps_per_s']:.1f} ms step "
-                f"({first['matmul_dtype']}: {first['matmul_s_per_step'] * 1e3:.1f} of "
-                f"{1e3 / first['steps_per_s']:.1f}); with its other "
-                f"{r['other_s_per_step'] * 1e3:.1f} ms, even free products stay below "
-                f"{ceiling:.2f}x"
-            )
-    if peer is not None and "idsrl_sac_ratio" in peer:
-        q = peer["round_ratios"]
-        print(
-            f"idsrl sac / Stable-Baselines3 SAC steps/s: {peer['idsrl_sac_ratio']:.2f} "
-            f"(median of {len(q)} alternating rounds of {args.steps} steps; "
-            f"min {min(q):.2f}, max {max(q):.2f}; idsrl in {rows_dtype(rows, 'sac')})"
-        )
-    if args.seeds > 1:
-        seed_rows: list[dict[str, Any]] = []
-        result["seeds"] = seed_rows
-        for algo in args.algos:
-            for dtype in matmul_dtypes(args):
-                r = bench_seeds(args, algo, dtype)
-                seed_rows.append(r)
-                q = r["round_ratios"]
-                print(
-                    f"{algo} {r['matmul_dtype']}: {args.seeds} seeds in one process "
-                    f"{r['batched_steps_per_s']:.1f} env-steps/s in all, {args.seeds} lone runs "
-                    f"{r['lone_steps_per_s']:.1f}: {r['ratio']:.2f}x (median of {len(q)} "
-                    f"alternating rounds; min {min(q):.2f}, max {max(q):.2f})"
-                )
-                print(
-                    f"  per step: a lone run {r['lone_step_s'] * 1e3:.1f} ms, the batched "
-                    f"process {r['batched_step_s'] * 1e3:.1f} ms: {r['shared_s'] * 1e3:.1f} ms "
-                    f"shared + {r['per_seed_s'] * 1e3:.1f} ms per seed, so no number of seeds "
-                    f"in one process exceeds {r['ratio_ceiling']:.2f}x"
-                )
-    if args.json is not None:
-        atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
-    return result
-
-
-def rows_dtype(rows: Sequence[dict[str, Any]], algo: str) -> str:
-    """The precision of ``algo``'s first row (the one SB3 is paired with)."""
-    return next((str(r["matmul_dtype"]) for r in rows if r["algo"] == algo), "float32")

@@ -57,11 +57,9 @@ class EvaluateCommand:
 
 
 def _train(cmd: TrainCommand) -> int:
-    from idsrl.agent import train
+    from idsrl.agent import train, train_seeds
 
     if cmd.config.seeds is not None:
-        from idsrl.multiseed import train_seeds
-
         results = train_seeds(cmd.config, resume=cmd.resume is not None,
                               overwrite=cmd.overwrite)  # fmt: skip
         for seed, result in zip(cmd.config.seeds, results, strict=True):
@@ -164,8 +162,7 @@ def _train_defaults(argv: Sequence[str]) -> TrainCommand | None:
         raise ConfigError("give --resume DIR or --config FILE, not both (a resumed run keeps "
                           "its saved config)")  # fmt: skip
     if resume is not None:
-        from idsrl.agent import resume_config
-        from idsrl.multiseed import is_seeds_root, resume_seeds_config
+        from idsrl.rundir import is_seeds_root, resume_config, resume_seeds_config
 
         root = Path(resume)
         config = resume_seeds_config(root) if is_seeds_root(root) else resume_config(root)
@@ -197,7 +194,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     cmd, config=dataclasses.replace(cmd.config, out=cmd.resume)
                 )
             return _train(cmd)
-        from idsrl.bench import BenchArgs, run_bench
+        from idsrl.bench import BenchArgs
+        from idsrl.bench_run import run_bench
         from idsrl.docs_tables import DocsTablesArgs, run_docs_tables
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
         from idsrl.plot import PlotArgs, plot_curves

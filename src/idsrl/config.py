@@ -401,13 +401,6 @@ def from_json_dict(values: dict[str, Any]) -> Config:
     return config
 
 
-def save_json(config: Config, path: Path) -> None:
-    """Write the config as JSON, atomically."""
-    from idsrl.io import atomic_write_bytes
-
-    atomic_write_bytes(path, json.dumps(to_json_dict(config), indent=2).encode())
-
-
 def load_json(path: Path) -> Config:
     """Read a config file: a JSON object of :class:`Config` fields (any subset; the rest keep
     their defaults), or a run's ``config.json`` (whose ``"config"`` entry is used).

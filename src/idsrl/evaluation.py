@@ -1,9 +1,10 @@
 """Greedy evaluation and the metrics row.
 
-:func:`evaluate_policy` runs whole episodes of a policy (the trainer's evaluations and
-``Agent.evaluate``); :class:`HostStats` sums the learner's running statistics on the host
-between two rows; :func:`metrics_row` puts an evaluation, the training returns, the timing
-and those statistics into one row of ``records.METRIC_FIELDS``.
+:func:`evaluate_policies` runs whole episodes of S policies at once (the trainer's
+evaluations of its S seeds; :func:`evaluate_policy` of one, ``Agent.evaluate``);
+:class:`HostStats` sums the learner's running statistics on the host between two rows;
+:func:`metrics_row` puts an evaluation, the training returns, the timing and those
+statistics into one row of ``records.METRIC_FIELDS``.
 """
 
 from __future__ import annotations
@@ -58,48 +59,72 @@ def dense_reward(info: dict[str, Any]) -> float | None:
     return None if value is None else float(value)
 
 
-def evaluate_policy(
-    policy: Any, env: gym.Env[Any, Any], episodes: int, seed: int
-) -> dict[str, float]:
-    """Run ``episodes`` episodes of ``policy(obs) -> env action``; seeds ``seed, seed+1, ...``.
+def evaluate_policies(
+    act: Callable[[np.ndarray], np.ndarray],
+    envs: Sequence[gym.Env[Any, Any]],
+    episodes: int,
+    first_seeds: Sequence[int],
+) -> list[dict[str, float]]:
+    """Whole episodes of S policies at once: run ``i`` plays ``episodes`` episodes on
+    ``envs[i]``, episode ``e`` reset with seed ``first_seeds[i] + e``. ``act`` maps the
+    runs' observations ``[S, obs]`` (row ``i``: run ``i``'s latest) to their env actions
+    ``[S, A]``; a run whose episode ended waits, its action unused, for the others.
 
-    Returns the mean and std of the env's return (sparse when sparsified), of the dense return
-    (``info["dense_reward"]``) and the mean episode length.
+    Returns per run the mean and std of the env's return (sparse when sparsified), of the
+    dense return (``info["dense_reward"]``) and the mean episode length.
     """
-    returns, dense, lengths = [], [], []
+    s = len(envs)
+    returns: list[list[float]] = [[] for _ in range(s)]
+    dense: list[list[float]] = [[] for _ in range(s)]
+    lengths: list[list[int]] = [[] for _ in range(s)]
     for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        total = dense_total = 0.0
-        length = 0
-        while True:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
-            total += float(reward)
-            dense_total += float(info.get("dense_reward", reward))
-            length += 1
-            if terminated or truncated:
-                break
-        returns.append(total)
-        dense.append(dense_total)
-        lengths.append(length)
-    return {
-        "eval_return_mean": float(np.mean(returns)),
-        "eval_return_std": float(np.std(returns)),
-        "eval_dense_return_mean": float(np.mean(dense)),
-        "eval_dense_return_std": float(np.std(dense)),
-        "eval_length_mean": float(np.mean(lengths)),
-    }
+        obs = [env.reset(seed=first + episode)[0]
+               for env, first in zip(envs, first_seeds, strict=True)]  # fmt: skip
+        total, dense_total, length = [0.0] * s, [0.0] * s, [0] * s
+        running = [True] * s
+        while any(running):
+            actions = act(np.stack(obs))
+            for i in (i for i in range(s) if running[i]):
+                obs[i], reward, terminated, truncated, info = envs[i].step(actions[i])
+                total[i] += float(reward)
+                dense_total[i] += float(info.get("dense_reward", reward))
+                length[i] += 1
+                running[i] = not (terminated or truncated)
+        for i in range(s):
+            returns[i].append(total[i])
+            dense[i].append(dense_total[i])
+            lengths[i].append(length[i])
+    return [
+        {
+            "eval_return_mean": float(np.mean(returns[i])),
+            "eval_return_std": float(np.std(returns[i])),
+            "eval_dense_return_mean": float(np.mean(dense[i])),
+            "eval_dense_return_std": float(np.std(dense[i])),
+            "eval_length_mean": float(np.mean(lengths[i])),
+        }
+        for i in range(s)
+    ]
 
 
-def greedy_policy(
+def evaluate_policy(
+    policy: Callable[[np.ndarray], np.ndarray], env: gym.Env[Any, Any], episodes: int, seed: int
+) -> dict[str, float]:
+    """:func:`evaluate_policies` of one ``policy(obs) -> env action``: ``episodes`` episodes
+    on ``env``, reset seeds ``seed, seed+1, ...``."""
+    return evaluate_policies(lambda obs: policy(obs[0])[None], [env], episodes, [seed])[0]
+
+
+def greedy_env_actions(
     learner: EnsembleLearner, scaler: ActionScaler
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """``obs -> env action`` of the learner's greedy (evaluation) rule."""
+    """``[S, obs] -> [S, A]`` env actions of the learner's greedy (evaluation) rule, one
+    seed per row (one batched pass)."""
 
-    def policy(obs: np.ndarray) -> np.ndarray:
-        tensor = torch.as_tensor(obs, dtype=torch.float32, device=learner.device)
-        return scaler.to_env(acting.greedy_action(learner, tensor).cpu().numpy())
+    def act(obs: np.ndarray) -> np.ndarray:
+        batch = torch.as_tensor(obs, dtype=torch.float32, device=learner.device)
+        return scaler.to_env(acting.greedy_actions(learner, batch).cpu().numpy())
 
-    return policy
+    return act
 
 
 @dataclass

@@ -49,9 +49,10 @@ class NonFiniteGuard:
     # --- the checks --------------------------------------------------------------------------
 
     def count_update(self) -> None:
-        """After each learner update: count it (on the device) if its sums are finite."""
-        s = self.run.learner.stats
-        sums = torch.stack([getattr(s, name) for name in STAT_NAMES])
+        """After each learner update: count it (on the device) if its run's sums are
+        finite."""
+        s, i = self.run.learner.stats, self.run.index
+        sums = torch.stack([getattr(s, name)[i] for name in STAT_NAMES])
         self.finite_updates += torch.isfinite(sums).all()
 
     def drained(self) -> None:
@@ -100,7 +101,7 @@ class NonFiniteGuard:
         statistics or any network parameter hold a NaN or inf. Run before every checkpoint."""
         learner = self.run.learner
         if learner.stats.env_steps:
-            self.check_stats(learner.peek_stats())
+            self.check_stats(learner.peek_stats(self.run.index))
         params = self._parameters()
         flags = torch.stack([torch.isfinite(t).all() for t in params.values()]).cpu().tolist()
         bad = [name for name, ok in zip(params, flags, strict=True) if not ok]
@@ -153,18 +154,12 @@ class NonFiniteGuard:
                              f"stopped and {kept}{where}")  # fmt: skip
 
     def _parameters(self) -> dict[str, torch.Tensor]:
-        learner = self.run.learner
-        named: dict[str, torch.Tensor] = {"log_alpha": learner.log_alpha.detach()}
-        for prefix, module in (("actor", learner.actor), ("critic", learner.critic),
-                               ("target_critic", learner.target_critic)):  # fmt: skip
-            for name, tensor in module.state_dict().items():
-                named[f"{prefix}.{name}"] = tensor
-        return named
+        return self.run.learner.seed_parameters(self.run.index)
 
     def _diagnostics(self) -> dict[str, Any]:
         """Statistics of the parameters, of the replay contents and of one probe minibatch
         (the batch that failed is not kept; a fresh uniform one from the same replay is)."""
-        run, learner, buffer = self.run, self.run.learner, self.run.buffer
+        run, buffer = self.run, self.run.buffer
         out: dict[str, Any] = {
             "parameters": {name: _summary(t) for name, t in self._parameters().items()}
         }
@@ -180,6 +175,7 @@ class NonFiniteGuard:
                     name: _summary(getattr(batch, name))
                     for name in ("obs", "act", "reward", "next_obs", "terminated")
                 }
+                learner = run.learner.lone(run.index, run.config)  # this run's networks
                 n = learner.num_critics
                 probe["q"] = _summary(
                     learner.critic(batch.obs, batch.act.unsqueeze(0).expand(n, -1, -1))

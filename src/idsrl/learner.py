@@ -693,6 +693,29 @@ class EnsembleLearner:
             self.seed_scales[which].load_state_dict(state["running_scale"])
         st.critic_updates = sum(st.seed_critic_updates)
 
+    def seed_parameters(self, which: int) -> dict[str, Tensor]:
+        """Seed ``which``'s parameters by name (views: ``log_alpha`` and every tensor of the
+        actor, critic and target critic state dicts, its rows only), as a lone run's."""
+        n, e = self.n, self.num_critics
+        named: dict[str, Tensor] = {
+            "log_alpha": self.log_alpha.detach()[which * n : (which + 1) * n]
+        }
+        for prefix, module, block in (("actor", self.actor, n), ("critic", self.critic, e),
+                                      ("target_critic", self.target_critic, e)):  # fmt: skip
+            for name, tensor in module.state_dict().items():
+                named[f"{prefix}.{name}"] = tensor[which * block : (which + 1) * block]
+        return named
+
+    def lone(self, which: int, config: Config | None = None) -> EnsembleLearner:
+        """A learner of seed ``which`` alone (no seed axis), holding its current state: the
+        agent of a finished run, and the non-finite report's probe. ``config``: the run's
+        own (default: this learner's, with that seed)."""
+        if config is None:
+            config = dataclasses.replace(self.config, seed=self.seeds[which], seeds=None)
+        single = EnsembleLearner(config, self.obs_dim, self.act_dim, self.device)
+        single.load_state_dict(self.seed_state_dict(which) if self.batched else self.state_dict())
+        return single
+
 
 def _with_seed_axis(batch: Batch) -> Batch:
     """One seed's batch with a leading seed axis of size 1 (views, no copies)."""

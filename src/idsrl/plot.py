@@ -88,7 +88,7 @@ def read_run(
         if unknown:
             raise ConfigError(f"config.json of {run_dir} has no field {unknown[0]!r}")
         sparse = config.get("sparsity") or config.get("sparse_threshold") is not None
-        label = " ".join(_label_part(k, config[k]) for k in group_by)
+        label = " ".join(label_part(k, config[k]) for k in group_by)
         label += " (sparse)" if sparse and mark_sparse else ""
     steps = np.array([float(r["step"]) for r in rows])
     values = np.array([float(r[metric]) for r in rows])
@@ -103,7 +103,7 @@ SELF_NAMING_FIELDS = ("algo", "env", "matmul_dtype", "precision_mode", "cpu")
 LEGEND_INSIDE_CHARS = 32
 
 
-def _label_part(key: str, value: object) -> str:
+def label_part(key: str, value: object) -> str:
     """A word of a group label: the values of :data:`SELF_NAMING_FIELDS` name themselves
     ('bfloat16'), any other says which field it is ('ids_eta=10', 'ids_scale=none')."""
     if key in SELF_NAMING_FIELDS and isinstance(value, str):

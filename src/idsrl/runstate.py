@@ -49,7 +49,9 @@ class EpisodeState:
 
 class RunState:
     """The state of one run that a checkpoint holds; the env, learner and buffer are shared
-    with the trainer, which steps, updates and fills them."""
+    with the trainer, which steps, updates and fills them. The run is seed ``index`` of the
+    (seed-batched) learner; its checkpoint holds that seed's part, in a lone run's format
+    (:meth:`EnsembleLearner.seed_state_dict`)."""
 
     def __init__(
         self,
@@ -57,8 +59,10 @@ class RunState:
         env: gym.Env[Any, Any],
         learner: EnsembleLearner,
         buffer: ReplayBuffer,
+        index: int = 0,
     ) -> None:
         self.config, self.env, self.learner, self.buffer = config, env, learner, buffer
+        self.index = index
         self.rng = numpy_generator(config.seed, "warmup")  # warm-up actions
         self.step = 0
         self.train_returns: list[float] = []
@@ -134,7 +138,7 @@ class RunState:
         return {
             "config": to_json_dict(self.config),
             "step": self.step,
-            "learner": self.learner.state_dict(),
+            "learner": self.learner.seed_state_dict(self.index),
             "buffer": self.buffer.state_dict(),
             "rng": self.rng.bit_generator.state,
             "episode": self.episode,
@@ -169,7 +173,7 @@ class RunState:
         state, path = load_latest(run_dir) if loaded is None else loaded
         quarantine_newer(run_dir, path)
         self.last_checkpoint = path
-        self.learner.load_state_dict(state["learner"])
+        self.learner.load_seed_state_dict(self.index, state["learner"])
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])

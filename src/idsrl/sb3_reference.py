@@ -46,7 +46,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
-import importlib.metadata
 import json
 import math
 import time
@@ -59,9 +58,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from idsrl.agent import RUN_FILES, _clear_run
 from idsrl.config import ALGO_PRESETS, Config, resolve, to_json_dict
 from idsrl.envs import build_env, env_record
+from idsrl.envs.make import package_version
 from idsrl.errors import ConfigError
 from idsrl.evaluation import (
     HostStats,
@@ -74,6 +73,7 @@ from idsrl.io import atomic_write_bytes, run_lock
 from idsrl.precision import hardware_record
 from idsrl.records import METRIC_FIELDS, CsvSink
 from idsrl.resources import resolve_device, set_threads, warn_if_cpu_shared
+from idsrl.rundir import RUN_FILES, clear_run
 
 if TYPE_CHECKING:
     from stable_baselines3 import SAC
@@ -137,7 +137,7 @@ def train_sb3_sac(config: Config, *, overwrite: bool = False) -> list[dict[str, 
             if not locked:
                 stack.enter_context(run_lock(run_dir))
             if overwrite:
-                _clear_run(run_dir)
+                clear_run(run_dir)
             _write_config(run_dir, c, args, differences, device)
             sink = CsvSink(run_dir / "metrics.csv")
             sink.resume(0, [])
@@ -228,13 +228,6 @@ def _check_run_dir(run_dir: Path, overwrite: bool) -> None:
         )
 
 
-def _version(distribution: str) -> str | None:
-    try:
-        return importlib.metadata.version(distribution)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
 def _write_config(
     run_dir: Path, c: Config, args: Mapping[str, Any], differences: Sequence[str],
     device: torch.device,
@@ -245,9 +238,9 @@ def _write_config(
     sb3 = {
         "args": dict(args, device=str(device)),
         "versions": {
-            "stable_baselines3": _version("stable-baselines3"),
+            "stable_baselines3": package_version("stable-baselines3"),
             "torch": torch.__version__,
-            "gymnasium": _version("gymnasium"),
+            "gymnasium": package_version("gymnasium"),
         },
         "differences": list(differences),
     }

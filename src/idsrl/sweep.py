@@ -261,9 +261,10 @@ def run_one(
     config = from_json_dict(values)
     keep = keep or {}
     if config.seeds is not None:
-        from idsrl.multiseed import seed_configs, train_seeds
+        from idsrl.agent import train_seeds
+        from idsrl.rundir import run_configs
 
-        per_seed = seed_configs(config)
+        per_seed = run_configs(config)
         states = {run_state(c) for c in per_seed}
         assert len(states) == 1, states  # packed by _pack: all new or all partial
         results = train_seeds(config, resume=states == {"partial"}, overwrite=states == {"new"})

@@ -70,7 +70,7 @@ from idsrl.envs.tasks import shipped_success_threshold
 from idsrl.errors import ConfigError
 from idsrl.evaluation import solved_step
 from idsrl.io import atomic_write_bytes
-from idsrl.plot import _label_part, read_run
+from idsrl.plot import label_part, read_run
 from idsrl.records import run_fields
 
 #: The default reported steps are the multiples of this many environment steps.
@@ -267,7 +267,7 @@ def _read(path: Path, metric: str, group_by: tuple[str, ...], also: str | None =
     curve = _curve(path, metric, group_by)
     task = task_name(config)
     key = tuple(_sort_key(config[k]) for k in group_by)
-    label = " ".join(_label_part(k, config[k]) for k in group_by)
+    label = " ".join(label_part(k, config[k]) for k in group_by)
     seed = str(config.get("seed", path.name))
     extra = _curve(path, also, group_by) if also is not None else {}
     threshold = run_success_threshold(record)

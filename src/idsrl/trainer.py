@@ -1,8 +1,16 @@
-"""The training loop: act, step the env, store, update, evaluate, record, checkpoint.
+"""The training loop, for any number of seeds: act, step, store, update, evaluate, record,
+checkpoint.
 
-:class:`Trainer` builds one run's env, learner and replay buffer and runs
-:meth:`Trainer.train`, which reads top-down. The other rooms hold the rest: the checkpointed
-state and its restore (:mod:`idsrl.runstate`), metrics.csv, TensorBoard and the progress bar
+:class:`Trainer` trains S >= 1 runs in lockstep around one seed-batched learner
+(``EnsembleLearner(seeds=...)``). A lone run (``--seed k``) is S = 1 and writes in ``OUT/``;
+``--seeds 0 1 2`` trains S runs, run ``k`` in ``OUT/seed<k>/`` (:func:`idsrl.rundir.run_configs`).
+Every run has its own env, evaluation env, replay buffer, warm-up rng, episode, pink noise,
+metrics, non-finite guard and run directory, laid out and checkpointed as a lone run's, so
+each seed's numbers are its lone run's (tests/test_seeds.py); the network passes of acting,
+learning and evaluation are batched across the seeds.
+
+:meth:`Trainer.train` reads top-down. The other rooms hold the rest: the checkpointed state
+and its restore (:mod:`idsrl.runstate`), metrics.csv, TensorBoard and the progress bar
 (:mod:`idsrl.records`), the NaN/inf checks and the stop signals (:mod:`idsrl.guards`), the
 greedy evaluation and the metrics row (:mod:`idsrl.evaluation`), the device, threads and
 memory (:mod:`idsrl.resources`). The loop owns no file format and no formula.
@@ -10,8 +18,10 @@ memory (:mod:`idsrl.resources`). The loop owns no file format and no formula.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -20,15 +30,16 @@ import numpy as np
 import torch
 
 from idsrl import acting
-from idsrl.buffer import ReplayBuffer
+from idsrl.buffer import ReplayBuffer, SeedReplay
 from idsrl.config import Config, resolve
 from idsrl.envs import ActionScaler, build_env, env_dims
+from idsrl.errors import NonFiniteError
 from idsrl.evaluation import (
     HostStats,
     dense_reward,
     eval_start_seed,
-    evaluate_policy,
-    greedy_policy,
+    evaluate_policies,
+    greedy_env_actions,
     metrics_row,
 )
 from idsrl.guards import NonFiniteGuard, StopSignals, interruption
@@ -36,12 +47,8 @@ from idsrl.learner import EnsembleLearner
 from idsrl.noise import noise_tensor
 from idsrl.precision import announce_precision, precision_mode, resolve_matmul_dtype
 from idsrl.records import Records
-from idsrl.resources import (
-    check_memory,
-    resolve_device,
-    set_threads,
-    warn_if_cpu_shared,
-)
+from idsrl.resources import check_memory, resolve_device, set_threads, warn_if_cpu_shared
+from idsrl.rundir import Loaded, common_checkpoints, run_configs
 from idsrl.runstate import EpisodeState, RunState
 from idsrl.seeding import seed_globals
 
@@ -53,17 +60,13 @@ _EpisodeState = EpisodeState
 
 
 class Trainer:
-    """Owns the env, the learner, the replay buffer and the run directory of one run."""
+    """The env, replay buffer, run state and directory of every run, and the one learner."""
 
     def __init__(
-        self,
-        config: Config,
-        *,
-        resume: bool = False,
-        resume_state: tuple[dict[str, Any], Path] | None = None,
+        self, config: Config, *, resume: bool = False, loaded: list[Loaded] | None = None
     ) -> None:
-        """``resume_state``: a checkpoint already read by :func:`load_latest` (and the file it
-        came from), so that a resume reads it only once."""
+        """``loaded``: on ``resume``, the checkpoint of every run already read
+        (:func:`idsrl.rundir.check_run_dirs`), so that a resume reads each only once."""
         config = resolve(config)
         self.device = resolve_device(config.device)
         # config.json and the checkpoints record the precision actually used, never "auto".
@@ -73,154 +76,200 @@ class Trainer:
         announce_precision(self.precision_mode, self.device)
         set_threads(config)
         warn_if_cpu_shared(config, self.device)
-        self.run_dir = None if config.out is None else Path(config.out)
-        self.env = build_env(config)
-        self.eval_env = build_env(config)
-        obs_dim, act_dim = env_dims(self.env)
-        assert isinstance(self.env.action_space, gym.spaces.Box)
-        self.scaler = ActionScaler(self.env.action_space)
+        self.configs = run_configs(config)
+        self.seeds = [c.seed for c in self.configs]
+        self.dirs = [None if c.out is None else Path(c.out) for c in self.configs]
+        self.envs = [build_env(c) for c in self.configs]
+        self.eval_envs = [build_env(c) for c in self.configs]
+        obs_dim, act_dim = env_dims(self.envs[0])
+        assert isinstance(self.envs[0].action_space, gym.spaces.Box)
+        self.scaler = ActionScaler(self.envs[0].action_space)
         check_memory(config, obs_dim, act_dim, self.device)
-        seed_globals(config.seed)
-        self.learner = EnsembleLearner(config, obs_dim, act_dim, self.device)
+        seed_globals(self.seeds[0])
+        self.learner = EnsembleLearner(config, obs_dim, act_dim, self.device, seeds=self.seeds)
         assert config.num_members is not None and config.bootstrap_prob is not None
-        self.buffer = ReplayBuffer(
-            config.buffer_size, obs_dim, act_dim, config.num_members, config.bootstrap_prob,
-            self.device, seed=config.seed,
-        )  # fmt: skip
-        self.run = RunState(config, self.env, self.learner, self.buffer)
+        self.buffers = [
+            ReplayBuffer(config.buffer_size, obs_dim, act_dim, config.num_members,
+                         config.bootstrap_prob, self.device, seed=s)
+            for s in self.seeds
+        ]  # fmt: skip
+        self.replay = SeedReplay(self.buffers)
+        self.runs = [
+            RunState(c, env, self.learner, buffer, index=i)
+            for i, (c, env, buffer) in enumerate(
+                zip(self.configs, self.envs, self.buffers, strict=True)
+            )
+        ]
         if resume:
-            self.run.restore(self.run_dir, resume_state)
-        self.guard = NonFiniteGuard(self.run, self.run_dir)
+            loaded = common_checkpoints(self.dirs) if loaded is None else loaded
+            for run, run_dir, state in zip(self.runs, self.dirs, loaded, strict=True):
+                run.restore(run_dir, state)
+        self.guards = [NonFiniteGuard(run, d) for run, d in zip(self.runs, self.dirs, strict=True)]
         self._row_time = 0.0  # training seconds since the last row (not checkpointed)
 
     @property
     def step(self) -> int:
-        """Env steps taken so far."""
-        return self.run.step
-
-    @step.setter
-    def step(self, value: int) -> None:
-        self.run.step = value
+        """Env steps taken so far (by every run)."""
+        return self.runs[0].step
 
     # --- the loop --------------------------------------------------------------------------
 
-    def train(self) -> list[dict[str, float]]:
-        """Run until ``config.steps``; returns every metrics row of the run."""
-        c, run = self.config, self.run
-        records = Records.open(c, self.run_dir, self.device, run.step, run.metrics)
-        with records, StopSignals() as stop:
+    def train(self) -> list[list[dict[str, float]]]:
+        """Run until ``config.steps``; returns every run's metrics rows."""
+        c = self.config
+        with contextlib.ExitStack() as stack:
+            records = [stack.enter_context(self._records(i)) for i in range(len(self.runs))]
+            stop = stack.enter_context(StopSignals())
             tick = time.perf_counter()
-            while run.step < c.steps:
+            while self.step < c.steps:
                 self.env_step()
-                if run.step >= c.learning_starts:
+                if self.step >= c.learning_starts:
                     self.update()
-                if run.step % DRAIN_EVERY == 0:
+                if self.step % DRAIN_EVERY == 0:
                     self.drain()
-                records.advance(run.step)
-                last = run.step == c.steps
-                checkpoint_due = c.checkpoint_every > 0 and run.step % c.checkpoint_every == 0
-                if run.step % c.eval_every == 0 or last:
+                for r in records:
+                    r.advance(self.step)
+                last = self.step == c.steps
+                checkpoint_due = c.checkpoint_every > 0 and self.step % c.checkpoint_every == 0
+                if self.step % c.eval_every == 0 or last:
                     lap = time.perf_counter() - tick
-                    run.elapsed += lap
+                    for run in self.runs:
+                        run.elapsed += lap
                     self._row_time += lap
-                    row = self.evaluate(consume=run.step % c.eval_every == 0)
-                    run.metrics.append(row)
-                    records.write(run.step, row)
+                    rows = self.evaluate(consume=self.step % c.eval_every == 0)
+                    for run, r, row in zip(self.runs, records, rows, strict=True):
+                        run.metrics.append(row)
+                        r.write(self.step, row)
                     if checkpoint_due or last:
-                        self.save_checkpoint()
+                        self.save_checkpoints()
                     tick = time.perf_counter()
                 elif checkpoint_due:
-                    self.save_checkpoint()
-                if stop.signum is not None and run.step < c.steps:
+                    self.save_checkpoints()
+                if stop.signum is not None and self.step < c.steps:
                     self._stop(stop.signum)
-        return run.metrics
+        return [run.metrics for run in self.runs]
 
-    def act(self) -> np.ndarray:
-        """The next behaviour action in ``[-1, 1]^A``: uniform during the warm-up, then the
-        exploration rule's (with the episode's pink noise under ``action_noise='pink'``)."""
-        if self.run.step < self.config.learning_starts:
-            return self.run.rng.uniform(-1.0, 1.0, self.learner.act_dim)
-        obs = torch.as_tensor(self.run.obs, dtype=torch.float32, device=self.device)
-        noise = noise_tensor([self.run.action_noise], self.device)
-        action = acting.explore_action(self.learner, obs, training=True,
-                                       noise=None if noise is None else noise[0])  # fmt: skip
-        return action.cpu().numpy().astype(np.float64)
+    def _records(self, i: int) -> Records:
+        """Run ``i``'s metrics.csv, summary, TensorBoard and config.json; one progress bar
+        for the process, on the first run's."""
+        c, run = self.configs[i], self.runs[i]
+        shown = dataclasses.replace(c, progress=self.config.progress and i == 0)
+        return Records.open(shown, self.dirs[i], self.device, run.step, run.metrics)
+
+    def act(self) -> list[np.ndarray]:
+        """Every run's next behaviour action in ``[-1, 1]^A``: uniform during the warm-up,
+        then the exploration rule's (one batched pass; with each run's pink noise under
+        ``action_noise='pink'``)."""
+        if self.step < self.config.learning_starts:
+            return [run.rng.uniform(-1.0, 1.0, self.learner.act_dim) for run in self.runs]
+        obs = torch.as_tensor(np.stack([run.obs for run in self.runs]), dtype=torch.float32,
+                              device=self.device)  # fmt: skip
+        noise = noise_tensor([run.action_noise for run in self.runs], self.device)
+        chosen = acting.explore_actions(self.learner, obs, training=True, noise=noise)
+        return list(chosen.cpu().numpy().astype(np.float64))
 
     def env_step(self) -> None:
-        """Act, step the env (both checked for NaN/inf) and store the transition."""
-        run = self.run
-        action = self.act()
-        self.guard.check_action(action)
-        env_action = self.scaler.to_env(action)
-        next_obs, reward, terminated, truncated, info = self.env.step(env_action)
-        self.guard.check_transition(action, reward, next_obs)
-        self.buffer.add(run.obs, action, float(reward), next_obs, terminated, truncated)
-        run.advance(env_action, float(reward), next_obs, bool(terminated or truncated),
-                    dense_reward(info))  # fmt: skip
+        """Act, step every run's env (both checked for NaN/inf) and store each transition."""
+        for i, (run, action) in enumerate(zip(self.runs, self.act(), strict=True)):
+            self._guarded(i, self.guards[i].check_action, action)
+            env_action = self.scaler.to_env(action)
+            next_obs, reward, terminated, truncated, info = self.envs[i].step(env_action)
+            self._guarded(i, self.guards[i].check_transition, action, reward, next_obs)
+            self.buffers[i].add(run.obs, action, float(reward), next_obs, terminated, truncated)
+            run.advance(env_action, float(reward), next_obs, bool(terminated or truncated),
+                        dense_reward(info))  # fmt: skip
 
     def update(self) -> int:
-        """One env step's learning (SPEC §4); returns the critic updates it made. Also counts,
-        on the device, the updates whose running sums stayed finite (for the non-finite
-        report's first bad step)."""
-        done = self.learner.update(self.buffer)
-        self.guard.count_update()
+        """One env step's learning for every run (SPEC §4); returns the critic updates, all
+        runs together. Also counts, on the device, the updates whose running sums stayed
+        finite (for the non-finite report's first bad step)."""
+        done = self.learner.update(self.replay)
+        for guard in self.guards:
+            guard.count_update()
         return done
 
     # --- statistics and evaluation ---------------------------------------------------------
 
     def drain(self) -> None:
-        """Move the learner's device sums into the host sums, checking them for NaN/inf."""
-        self.run.stats = self._learner_stats(consume=True)
+        """Move the learner's device sums into every run's host sums, checking them for
+        NaN/inf (one host sync)."""
+        self._run_stats(consume=True)
 
-    def _learner_stats(self, consume: bool) -> HostStats:
-        """The host sums plus the learner's device sums (one host sync); ``consume`` resets
-        the device sums."""
+    def _run_stats(self, consume: bool) -> list[HostStats]:
+        """Every run's host sums plus its share of the learner's device sums; ``consume``
+        moves them: the runs' host sums become these and the device sums start again."""
         updates = self.learner.stats.env_steps
         if updates == 0:
-            return self.run.stats
-        stats = self.learner.peek_stats()
-        self.guard.check_stats(stats)
+            return [run.stats for run in self.runs]
+        out = []
+        for i, run in enumerate(self.runs):
+            averages = self.learner.peek_stats(i)
+            self._guarded(i, self.guards[i].check_stats, averages)
+            out.append(run.stats.plus(averages, updates))
         if consume:
             self.learner.drain_stats()
-            self.guard.drained()
-        return self.run.stats.plus(stats, updates)
+            for guard, run, sums in zip(self.guards, self.runs, out, strict=True):
+                guard.drained()
+                run.stats = sums
+        return out
 
-    def evaluate(self, consume: bool = True) -> dict[str, float]:
-        """Evaluate and build a metrics row. ``consume=False`` (an end-of-run row off the
-        ``eval_every`` grid) leaves the running statistics as they are, so that a resumed run
-        logs exactly what an uninterrupted one would."""
-        c, run = self.config, self.run
-        stats = self._learner_stats(consume)
-        policy = greedy_policy(self.learner, self.scaler)
-        first = eval_start_seed(c.seed)
-        evaluation = evaluate_policy(policy, self.eval_env, c.eval_episodes, first)
-        self.guard.check_evaluation(evaluation)
-        steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
-        rate = steps / self._row_time if self._row_time else 0.0
-        row = metrics_row(run.step, evaluation, run.train_returns, run.train_dense_returns,
-                          run.elapsed, rate, stats)  # fmt: skip
+    def evaluate(self, consume: bool = True) -> list[dict[str, float]]:
+        """Every run's metrics row: its greedy episodes (batched across the runs, each on its
+        own evaluation env and start states) and its statistics. ``consume=False`` (an
+        end-of-run row off the ``eval_every`` grid) leaves the running statistics as they
+        are, so that a resumed run logs exactly what an uninterrupted one would."""
+        c = self.config
+        stats = self._run_stats(consume)
+        first = [eval_start_seed(s) for s in self.seeds]
+        policy = greedy_env_actions(self.learner, self.scaler)
+        evaluations = evaluate_policies(policy, self.eval_envs, c.eval_episodes, first)
+        rows = []
+        for i, (run, evaluation) in enumerate(zip(self.runs, evaluations, strict=True)):
+            self._guarded(i, self.guards[i].check_evaluation, evaluation)
+            steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
+            rate = steps / self._row_time if self._row_time else 0.0  # this run's steps
+            rows.append(metrics_row(run.step, evaluation, run.train_returns,
+                                    run.train_dense_returns, run.elapsed, rate,
+                                    stats[i]))  # fmt: skip
+            if consume:
+                run.stats = HostStats()
         if consume:
-            run.stats, self._row_time = HostStats(), 0.0
-        return row
+            self._row_time = 0.0
+        return rows
 
     # --- checkpoints and stopping ----------------------------------------------------------
 
     def check_finite(self) -> None:
-        """Raise :class:`NonFiniteError` (writing ``nonfinite.json``) if the learner's running
-        statistics or any network parameter hold a NaN or inf."""
-        self.guard.check_finite()
+        """Raise :class:`NonFiniteError` (writing the run's ``nonfinite.json``) if a run's
+        running statistics or network parameters hold a NaN or inf."""
+        for i, guard in enumerate(self.guards):
+            self._guarded(i, guard.check_finite)
 
-    def save_checkpoint(self) -> Path | None:
-        """Write a checkpoint of the whole run state (no-op without a run directory).
-
-        Refuses (:class:`NonFiniteError`) to save a state holding a NaN or inf, so the
-        checkpoints on disk are always good ones."""
-        if self.run_dir is None:
-            return None
+    def save_checkpoints(self) -> list[Path]:
+        """A checkpoint of every run at this step (none without run directories), after all
+        of them passed the non-finite check: a bad run stops the process with every run's
+        last good checkpoint kept, so the checkpoints on disk are always good ones."""
+        if all(d is None for d in self.dirs):
+            return []
         self.check_finite()
-        return self.run.save(self.run_dir)
+        return [run.save(d) for run, d in zip(self.runs, self.dirs, strict=True) if d is not None]
+
+    def _guarded(self, i: int, check: Callable[..., Any], *args: Any) -> None:
+        """Run a guard check of run ``i``; under ``--seeds`` its error names the seed."""
+        try:
+            check(*args)
+        except NonFiniteError as exc:
+            if self.config.seeds is None:
+                raise
+            raise NonFiniteError(f"seed {self.seeds[i]}: {exc}") from exc
 
     def _stop(self, signum: int) -> NoReturn:
-        if self.run_dir is not None and not self.run.at_checkpoint():
-            self.save_checkpoint()
-        raise interruption(signum, self.run, self.run_dir)
+        if self.dirs[0] is not None and not all(run.at_checkpoint() for run in self.runs):
+            self.save_checkpoints()
+        # The directory --resume takes: the run's own, or the --seeds process's OUT.
+        root = None if self.config.out is None else Path(self.config.out)
+        raise interruption(signum, self.runs[0], root)
+
+    def close(self) -> None:
+        for env in (*self.envs, *self.eval_envs):
+            env.close()

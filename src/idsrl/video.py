@@ -47,7 +47,7 @@ import numpy as np
 from idsrl.envs import SparseReward, make_env, resolve_threshold
 from idsrl.errors import ConfigError, EnvError
 from idsrl.evaluation import eval_start_seed, evaluate_policy
-from idsrl.io import _fsync_dir, _umask
+from idsrl.io import current_umask, fsync_dir
 
 if TYPE_CHECKING:
     from idsrl.agent import Agent
@@ -367,7 +367,7 @@ def _atomic_target(path: Path, suffix: str) -> Iterator[Path]:
     tmp = Path(name)
     try:
         # mkstemp creates the file 0600; give it the mode a plain open() would (0666 - umask).
-        os.fchmod(fd, 0o666 & ~_umask())
+        os.fchmod(fd, 0o666 & ~current_umask())
         os.close(fd)
         yield tmp
         with open(tmp, "rb") as handle:
@@ -376,7 +376,7 @@ def _atomic_target(path: Path, suffix: str) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 @contextlib.contextmanager

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from idsrl.envs.make import _version, make_env
+from idsrl.envs.make import make_env, package_version
 from idsrl.envs.thresholds import SHIPPED_TABLE_PATH, check_sparsity, write_entry
 from idsrl.errors import ConfigError, EnvError
 
@@ -153,8 +153,8 @@ class CalibrationResult:
             entry.pop(key)
         entry["quantile_method"] = QUANTILE_METHOD
         entry["ci_method"] = CI_METHOD
-        entry["gymnasium"] = _version("gymnasium")
-        entry["mujoco"] = _version("mujoco")
+        entry["gymnasium"] = package_version("gymnasium")
+        entry["mujoco"] = package_version("mujoco")
         return entry
 
 

@@ -257,7 +257,7 @@ class ActionScaler:
         return np.clip(scaled, self.low, self.high)
 
 
-def _version(distribution: str) -> str | None:
+def package_version(distribution: str) -> str | None:
     try:
         return importlib.metadata.version(distribution)
     except importlib.metadata.PackageNotFoundError:
@@ -306,13 +306,16 @@ def env_record(
         "action_cost": cost,
         "success_threshold": solved,
         "success_threshold_source": solved_source,
-        "versions": {"gymnasium": _version("gymnasium"), "mujoco": _version("mujoco")},
+        "versions": {
+            "gymnasium": package_version("gymnasium"),
+            "mujoco": package_version("mujoco"),
+        },
     }
     if source == "shipped" and sparsity is not None:
         entry = shipped_entry(env_id, sparsity, kwargs)
         assert entry is not None
         record["calibration"] = {"steps": entry["steps"], "seed": entry["seed"]}
     if env_id.split(":")[-1].startswith(DMC_NAMESPACE + "/"):
-        record["versions"]["shimmy"] = _version("shimmy")
-        record["versions"]["dm_control"] = _version("dm-control")
+        record["versions"]["shimmy"] = package_version("shimmy")
+        record["versions"]["dm_control"] = package_version("dm-control")
     return record
