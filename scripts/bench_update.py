@@ -17,9 +17,9 @@ import time
 import numpy as np
 import torch
 
-from idsrl.buffer import ReplayBuffer
-from idsrl.config import Config, resolve
-from idsrl.learner import EnsembleLearner
+from idsrl.algo.config import Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.buffer import ReplayBuffer
 
 
 def main() -> None:

@@ -21,7 +21,7 @@ import math
 import statistics
 from pathlib import Path
 
-from idsrl.stats import bootstrap_mean_difference
+from idsrl.experiments.stats import bootstrap_mean_difference
 
 RULE_STATISTICS = ("final return", "mean return over evaluations")
 """The two statistics the replacement rule reads (issue 11's learning check)."""
@@ -208,7 +208,7 @@ def main() -> None:
           "both return statistics): "
           + ("PASSES" if all(verdict) else "FAILS"))  # fmt: skip
     if args.plot is not None:
-        from idsrl.plot import PlotArgs, plot_curves
+        from idsrl.experiments.plot import PlotArgs, plot_curves
 
         plot_curves(PlotArgs(runs=[*args.a, *args.b], out=args.plot,
                              group_by=("algo", "matmul_dtype"),

@@ -21,7 +21,7 @@ import math
 import statistics
 from pathlib import Path
 
-from idsrl.stats import bootstrap_mean_difference
+from idsrl.experiments.stats import bootstrap_mean_difference
 
 RETURNS = {
     "final return": lambda rows: rows[-1]["eval_return_mean"],

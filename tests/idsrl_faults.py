@@ -14,7 +14,7 @@ idsrl import it (also in a subprocess whose PYTHONPATH holds ``tests/``). ``faul
 faulty: an instance reset with one of idsrl's evaluation start seeds (``10_000 + 1_000 *
 seed + i``, for the run seeds < 1_000 the tests use) never is; with ``only_seed`` only the env
 of that run seed (one seed of ``--seeds``: its first reset is that seed's ``env`` stream,
-``idsrl.seeding.int_seed(seed, "env")``) is.
+``idsrl.core.seeding.int_seed(seed, "env")``) is.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from idsrl.seeding import int_seed
+from idsrl.core.seeding import int_seed
 
 ENV_ID = "IdsrlTest/Fault-v0"
 QUALIFIED_ID = f"idsrl_faults:{ENV_ID}"

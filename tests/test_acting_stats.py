@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from idsrl import acting
-from idsrl.acting_stats import CHOICE_FIELDS, COLUMNS, POLICY_FIELDS
-from idsrl.config import Config, resolve
-from idsrl.evaluation import HostStats
-from idsrl.learner import EnsembleLearner
+from idsrl.algo import acting
+from idsrl.algo.acting_stats import CHOICE_FIELDS, COLUMNS, POLICY_FIELDS
+from idsrl.algo.config import Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.train.evaluation import HostStats
 
 CPU = torch.device("cpu")
 OBS, ACT = 3, 2

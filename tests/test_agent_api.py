@@ -14,16 +14,16 @@ import pytest
 import torch
 
 from idsrl import Agent, Config, train
-from idsrl.checkpoint import (
+from idsrl.algo.config import resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.errors import CheckpointError
+from idsrl.train.checkpoint import (
     POLICY_FORMAT_VERSION,
     POLICY_MAGIC,
     list_checkpoints,
     read_policy,
     save_policy,
 )
-from idsrl.config import resolve
-from idsrl.errors import CheckpointError
-from idsrl.learner import EnsembleLearner
 
 OBS_DIM, ACT_DIM = 3, 1  # Pendulum-v1
 # Batch rows vs single observations, in env units (Pendulum's torque is in [-2, 2]): the

@@ -12,12 +12,13 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from idsrl import acting
-from idsrl.bench import BenchArgs, matmul_free_ceiling, seed_cost_fit, step_split
-from idsrl.bench_run import run_bench
-from idsrl.buffer import Batch
-from idsrl.config import ALGOS, Config, resolve
-from idsrl.flops import (
+from idsrl.algo import acting
+from idsrl.algo.config import ALGOS, Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.buffer import Batch
+from idsrl.experiments.bench import BenchArgs, matmul_free_ceiling, seed_cost_fit, step_split
+from idsrl.experiments.bench_run import run_bench
+from idsrl.experiments.flops import (
     Shapes,
     acting_flops,
     actor_update_flops,
@@ -26,7 +27,6 @@ from idsrl.flops import (
     mlp_backward_flops,
     mlp_forward_flops,
 )
-from idsrl.learner import EnsembleLearner
 
 # obs 2, act 2, one hidden layer of 4: actor [2, 4, 4], critic [4, 4, 1].
 TINY = Shapes(obs_dim=2, act_dim=2, hidden=(4,), batch=3, members=2, critics_per_member=1,
@@ -121,7 +121,7 @@ def test_bench_subcommand(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 
 def test_replay_nbytes_is_the_analytic_count() -> None:
-    from idsrl.buffer import ReplayBuffer
+    from idsrl.core.buffer import ReplayBuffer
 
     # Ant-v5 sizes (obs 105, act 8), N=8: 4 * (2*105 + 8 + 3 + 8) = 916 bytes per transition.
     buf = ReplayBuffer(1_000, 105, 8, 8, 1.0, torch.device("cpu"), 0)
@@ -129,7 +129,7 @@ def test_replay_nbytes_is_the_analytic_count() -> None:
 
 
 def test_threads_config_sets_torch_threads() -> None:
-    from idsrl.trainer import Trainer
+    from idsrl.train.trainer import Trainer
 
     before = torch.get_num_threads()
     try:
@@ -157,7 +157,7 @@ class FakeSB3Timer:
 def test_sac_and_sb3_alternate_in_rounds(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from idsrl import bench_sb3
+    from idsrl.experiments import bench_sb3
 
     monkeypatch.setattr(bench_sb3, "SB3Timer", FakeSB3Timer)
     monkeypatch.setattr(bench_sb3, "sb3_available", lambda: True)
@@ -182,8 +182,8 @@ def test_bench_rejects_bad_counts(field: str, value: int) -> None:
 
 
 def test_bench_overrides_reach_the_benchmarked_config() -> None:
-    from idsrl.bench import bench_config
     from idsrl.errors import ConfigError
+    from idsrl.experiments.bench import bench_config
 
     args = BenchArgs(env="Pendulum-v1", sb3=False, overrides={"utd_variance_scale": 1e-6})
     assert bench_config(args, "ids").utd_variance_scale == 1e-6
@@ -193,13 +193,13 @@ def test_bench_overrides_reach_the_benchmarked_config() -> None:
 
 
 def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) -> None:
-    from idsrl.resources import SharedCPUWarning, warn_if_cpu_shared
+    from idsrl.train.resources import SharedCPUWarning, warn_if_cpu_shared
 
     config = resolve(Config(env="Pendulum-v1"))
     cpu = torch.device("cpu")
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
-    monkeypatch.setattr("idsrl.resources.runnable_others", lambda: 1)
+    monkeypatch.setattr("idsrl.train.resources.runnable_others", lambda: 1)
     for load in (3.6, 1.0):  # 1.0: one other busy process leaves one core for two threads
         monkeypatch.setattr("os.getloadavg", lambda load=load: (load, 3.0, 2.0))
         with pytest.warns(SharedCPUWarning, match="--threads 1"):
@@ -213,15 +213,15 @@ def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) 
         warn_if_cpu_shared(config, cpu)  # a quiet machine
         # a load average left behind by work that has ended (pip, say): nothing runs now
         monkeypatch.setattr("os.getloadavg", lambda: (1.0, 0.5, 0.5))
-        monkeypatch.setattr("idsrl.resources.runnable_others", lambda: 0)
+        monkeypatch.setattr("idsrl.train.resources.runnable_others", lambda: 0)
         warn_if_cpu_shared(config, cpu)
-    monkeypatch.setattr("idsrl.resources.runnable_others", lambda: None)  # not Linux
+    monkeypatch.setattr("idsrl.train.resources.runnable_others", lambda: None)  # not Linux
     with pytest.warns(SharedCPUWarning):
         warn_if_cpu_shared(config, cpu)
 
 
 def test_runnable_others_reads_the_fourth_field_of_proc_loadavg(tmp_path: Path) -> None:
-    from idsrl.resources import runnable_others
+    from idsrl.train.resources import runnable_others
 
     loadavg = tmp_path / "loadavg"
     loadavg.write_text("0.71 1.02 1.40 3/118 12630\n")

@@ -97,7 +97,7 @@ def test_plot_aggregates_seeds(tmp_path: Path, capsys: pytest.CaptureFixture[str
         out = tmp_path / f"s{seed}"
         assert main(["train", "--algo", "sac", *TINY, "--seed", str(seed), "--out", str(out)]) == 0
         runs.append(str(out))
-    from idsrl.plot import aggregate, read_run
+    from idsrl.experiments.plot import aggregate, read_run
 
     loaded = [read_run(Path(r), "eval_return_mean") for r in runs]
     (curve,) = aggregate([(label, steps, values) for label, _, steps, values in loaded])
@@ -115,7 +115,7 @@ def test_plot_groups_by_config_fields(tmp_path: Path) -> None:
     import json
 
     from idsrl.errors import ConfigError
-    from idsrl.plot import aggregate, read_run
+    from idsrl.experiments.plot import aggregate, read_run
 
     runs = []
     for i, dtype in enumerate(["float32", "float32", "bfloat16"]):
@@ -163,7 +163,7 @@ def test_evaluate_video_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main(["evaluate", str(out), "--video", str(tmp_path / "a.avi")]) == 2
     assert "must end in .gif or .mp4" in capsys.readouterr().err
     from idsrl.errors import EnvError
-    from idsrl.video import select_gl_backend
+    from idsrl.experiments.video import select_gl_backend
 
     try:
         select_gl_backend()

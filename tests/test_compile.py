@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from idsrl.buffer import Batch
-from idsrl.config import Config, resolve
-from idsrl.learner import EnsembleLearner
+from idsrl.algo.config import Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.buffer import Batch
 
 
 def test_compiled_updates_match_eager() -> None:

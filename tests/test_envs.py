@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from idsrl import TrainResult, train
 from idsrl.agent import resume_config
-from idsrl.config import Config
+from idsrl.algo.config import Config
 from idsrl.envs import (
     DENSE_REWARD_KEY,
     CalibrateArgs,
@@ -277,7 +277,7 @@ def test_dm_control_cartpole_swingup_sparse_builds_and_steps(dmc: None) -> None:
 def test_dm_control_np_random_is_a_gymnasium_generator(dmc: None) -> None:
     """shimmy's np_random is dm_control's RandomState; make_env's is Gymnasium's Generator,
     and restoring its state before a seedless reset replays the episode's start (what a
-    resumed run relies on, idsrl.runstate)."""
+    resumed run relies on, idsrl.train.runstate)."""
     env = make_env(DMC_CARTPOLE)
     base = env.unwrapped
     assert isinstance(base.np_random, np.random.Generator)

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from idsrl import formulas as fm
+from idsrl.core import formulas as fm
 
 # Two critics (rows) x three candidates (columns):
 #   mu = [2, 2, 2], var = [1, 0, 4], sigma = [1, 0, 2].

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from idsrl import acting
-from idsrl import formulas as fm
-from idsrl.acting_stats import WEIGHT_OF
-from idsrl.buffer import Batch, ReplayBuffer, bootstrap_masks
-from idsrl.config import Config, resolve
-from idsrl.learner import EnsembleLearner
+from idsrl.algo import acting
+from idsrl.algo.acting_stats import WEIGHT_OF
+from idsrl.algo.config import Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core import formulas as fm
+from idsrl.core.buffer import Batch, ReplayBuffer, bootstrap_masks
 
 CPU = torch.device("cpu")
 OBS, ACT, B = 3, 2, 5

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 import idsrl_faults
-from idsrl.checkpoint import list_checkpoints
 from idsrl.cli import main
+from idsrl.train.checkpoint import list_checkpoints
 
 TIMING = {"wall_time", "env_steps_per_s"}
 FLAGS = [

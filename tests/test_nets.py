@@ -12,16 +12,17 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from idsrl import precision
-from idsrl.buffer import ReplayBuffer
-from idsrl.config import Config, resolve
-from idsrl.learner import EnsembleLearner
-from idsrl.nets import EnsembleMLP
+from idsrl.algo.config import Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core import precision
+from idsrl.core.buffer import ReplayBuffer
+from idsrl.core.nets import EnsembleMLP
 
 #: Why the implicit implementation's numerics cannot be tested on this machine, if they can't.
 NEEDS_ROUNDING_ONEDNN = (
     "needs a CPU whose oneDNN rounds float32 matmuls to bfloat16 (AMX or AVX512-BF16; "
-    "idsrl.precision.implicit_bf16_rounds); on this CPU oneDNN's bfloat16 mode computes float32"
+    "idsrl.core.precision.implicit_bf16_rounds); on this CPU oneDNN's bfloat16 mode computes "
+    "float32"
 )
 needs_rounding_onednn = pytest.mark.skipif(
     not precision.implicit_bf16_rounds(), reason=NEEDS_ROUNDING_ONEDNN

@@ -1,4 +1,4 @@
-"""Pink action noise (``action_noise='pink'``, the sac-pink preset; idsrl.noise): its
+"""Pink action noise (``action_noise='pink'``, the sac-pink preset; idsrl.core.noise): its
 spectrum and variance, its seeding, how acting uses it, and that runs with it train, resume
 exactly and keep each seed's numbers its lone run's."""
 
@@ -13,13 +13,12 @@ import pytest
 import torch
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
-from idsrl import Config, acting, train, train_seeds
+from idsrl import Config, train, train_seeds
 from idsrl.agent import resume_config
-from idsrl.checkpoint import list_checkpoints, read_checkpoint
-from idsrl.config import resolve
-from idsrl.envs import make_env
-from idsrl.learner import EnsembleLearner
-from idsrl.noise import (
+from idsrl.algo import acting
+from idsrl.algo.config import resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.noise import (
     DEFAULT_LENGTH,
     PinkActionNoise,
     episode_length,
@@ -28,8 +27,10 @@ from idsrl.noise import (
     noise_tensor,
     powerlaw_sequences,
 )
-from idsrl.seeding import numpy_generator
-from idsrl.trainer import Trainer
+from idsrl.core.seeding import numpy_generator
+from idsrl.envs import make_env
+from idsrl.train.checkpoint import list_checkpoints, read_checkpoint
+from idsrl.train.trainer import Trainer
 
 CPU = torch.device("cpu")
 TIMING = {"wall_time", "env_steps_per_s"}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from idsrl.optim import SlotAdam
+from idsrl.core.optim import SlotAdam
 
 
 def _params(slots: int, seed: int = 0) -> list[torch.nn.Parameter]:

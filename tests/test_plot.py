@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from idsrl.plot import PlotArgs, plot_curves, run_task
+from idsrl.experiments.plot import PlotArgs, plot_curves, run_task
 
 
 def write_run(root: Path, env: str, algo: str, seed: int, sparsity: float | None,

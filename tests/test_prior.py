@@ -14,13 +14,13 @@ import torch
 
 from idsrl import Agent, Config, train
 from idsrl.agent import resume_config
-from idsrl.buffer import ReplayBuffer, SeedReplay
-from idsrl.checkpoint import list_checkpoints, read_checkpoint
+from idsrl.algo.config import resolve
+from idsrl.algo.learner import EnsembleLearner
 from idsrl.cli import main
-from idsrl.config import resolve
+from idsrl.core.buffer import ReplayBuffer, SeedReplay
+from idsrl.core.nets import EnsembleCritic, EnsembleMLP
 from idsrl.errors import ConfigError
-from idsrl.learner import EnsembleLearner
-from idsrl.nets import EnsembleCritic, EnsembleMLP
+from idsrl.train.checkpoint import list_checkpoints, read_checkpoint
 
 CPU = torch.device("cpu")
 OBS, ACT = 4, 2

@@ -27,18 +27,18 @@ import idsrl
 import idsrl_faults
 from idsrl import Config, train
 from idsrl.agent import resume_config
-from idsrl.checkpoint import (
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.cli import main
+from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
+from idsrl.train.checkpoint import (
     CheckpointFallbackWarning,
     list_checkpoints,
     load_latest,
     read_checkpoint,
 )
-from idsrl.cli import main
-from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
-from idsrl.guards import NONFINITE_REPORT
-from idsrl.learner import EnsembleLearner
-from idsrl.records import METRIC_FIELDS
-from idsrl.trainer import Trainer
+from idsrl.train.guards import NONFINITE_REPORT
+from idsrl.train.records import METRIC_FIELDS
+from idsrl.train.trainer import Trainer
 
 TIMING = {"wall_time", "env_steps_per_s"}
 SRC = Path(idsrl.__file__).resolve().parents[1]
@@ -207,22 +207,38 @@ def test_corrupt_checkpoint_falls_back_to_the_previous_one(tmp_path: Path, how: 
     assert str(newer) in message and str(older) in message
 
 
-def test_checkpoints_that_pickled_the_episode_in_the_trainer_module_still_load(
-    tmp_path: Path,
+@pytest.mark.parametrize(
+    ("module", "name"),
+    [("idsrl.trainer", "_EpisodeState"), ("idsrl.runstate", "EpisodeState")],
+)
+def test_checkpoints_that_pickled_the_episode_under_an_old_module_still_load(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, module: str, name: str
 ) -> None:
-    from idsrl.runstate import EpisodeState
+    """Checkpoints written before the run state had its own module (``idsrl.trainer``) and
+    before the package was laid out in layers (``idsrl.runstate``) pickled the episode under
+    those names; they load (idsrl.train.checkpoint.MOVED_MODULES)."""
+    import sys
+    import types
+
+    from idsrl.train.runstate import EpisodeState
 
     out = tmp_path / "run"
     trainer = Trainer(cfg(out))
     for _ in range(7):  # mid-episode: the resume replays these actions
         trainer.env_step()
-    # Save as the code before idsrl.runstate did (old runs' checkpoints hold this name).
-    EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.trainer", "_EpisodeState"
+    # Save as the old code did: pickle checks the class under its name, so the old module
+    # exists while saving, and is gone again before the resume.
+    old = types.ModuleType(module)
+    setattr(old, name, EpisodeState)
+    monkeypatch.setitem(sys.modules, module, old)
+    EpisodeState.__module__, EpisodeState.__qualname__ = module, name
     try:
         (path,) = trainer.save_checkpoints()
     finally:
-        EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.runstate", "EpisodeState"
-    assert path is not None and b"_EpisodeState" in path.read_bytes()
+        EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.train.runstate", "EpisodeState"
+        monkeypatch.undo()
+    assert module not in sys.modules
+    assert module.encode() in path.read_bytes()
     resumed = Trainer(cfg(out), resume=True)
     assert resumed.step == 7 and isinstance(resumed.runs[0].episode, EpisodeState)
     assert np.array_equal(resumed.runs[0].obs, trainer.runs[0].obs)
@@ -551,7 +567,7 @@ def test_run_dir_refusals_leave_the_existing_run_alone(
 
 
 def test_atomic_writes_get_the_usual_file_mode(tmp_path: Path) -> None:
-    from idsrl.io import atomic_write_bytes
+    from idsrl.core.io import atomic_write_bytes
 
     path = tmp_path / "metrics.csv"
     atomic_write_bytes(path, b"step\n")

@@ -13,13 +13,13 @@ import pytest
 
 pytest.importorskip("stable_baselines3", reason="the SB3 reference needs stable-baselines3")
 
-from idsrl import sb3_reference
-from idsrl.config import Config, resolve
+from idsrl.algo.config import Config, resolve
 from idsrl.envs import build_env
 from idsrl.errors import ConfigError
-from idsrl.evaluation import eval_start_seed, evaluate_policy
-from idsrl.records import METRIC_FIELDS
-from idsrl.sb3_reference import SB3_ALGO, train_sb3_sac
+from idsrl.experiments import sb3_reference
+from idsrl.experiments.sb3_reference import SB3_ALGO, train_sb3_sac
+from idsrl.train.evaluation import eval_start_seed, evaluate_policy
+from idsrl.train.records import METRIC_FIELDS
 
 
 def tiny(out: Path | None, **changes: Any) -> Config:

@@ -1,4 +1,4 @@
-"""Independent random streams: no two seeds or roles of a run share one (idsrl.seeding)."""
+"""Independent random streams: no two seeds or roles of a run share one (idsrl.core.seeding)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 import torch
 from gymnasium.utils.seeding import np_random
 
-from idsrl import seeding
-from idsrl.config import Config
-from idsrl.evaluation import eval_start_seed
+from idsrl.algo.config import Config
+from idsrl.core import seeding
+from idsrl.train.evaluation import eval_start_seed
 
 SEEDS = range(10)
 PREFIX = 8  # draws compared per stream
@@ -67,7 +67,7 @@ def test_seeds_0_to_9_share_no_stream_prefix_across_roles() -> None:
 
 
 def test_the_check_finds_the_old_overlapping_scheme() -> None:
-    """Before idsrl.seeding, seed s's weights came from s, its noise from s + 1, replay from
+    """Before idsrl.core.seeding, seed s's weights came from s, its noise from s + 1, replay from
     s + 2: seed s's noise was seed s + 1's weights. The check above sees that."""
     old = {}
     for s in range(3):
@@ -83,7 +83,7 @@ def test_the_check_finds_the_old_overlapping_scheme() -> None:
 def test_a_run_draws_every_role_from_its_own_stream() -> None:
     """The generators a lone run builds hold exactly its streams (wiring, not just the
     scheme): weights, noise, replay, masks, warm-up, the env's first reset."""
-    from idsrl.trainer import Trainer
+    from idsrl.train.trainer import Trainer
 
     config = Config(algo="ids", env="Pendulum-v1", seed=3, steps=30, learning_starts=10,
                     num_members=2, hidden_sizes=(8,), batch_size=4, buffer_size=32,

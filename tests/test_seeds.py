@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from idsrl import acting
-from idsrl.buffer import ReplayBuffer, SeedReplay
-from idsrl.config import Config, resolve
-from idsrl.learner import EnsembleLearner
+from idsrl.algo import acting
+from idsrl.algo.config import Config, resolve
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.buffer import ReplayBuffer, SeedReplay
 
 CPU = torch.device("cpu")
 OBS, ACT = 4, 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from idsrl.stats import bootstrap_mean_difference
+from idsrl.experiments.stats import bootstrap_mean_difference
 
 
 def test_a_clear_shift_is_outside_zero_and_the_point_is_the_difference() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from idsrl.cli import main
 from idsrl.errors import ConfigError
-from idsrl.sweep import PRESETS, SweepArgs, expand, run_state
+from idsrl.experiments.sweep import PRESETS, SweepArgs, expand, run_state
 
 OVERRIDES = (
     '{"learning_starts": 40, "eval_every": 40, "eval_episodes": 1, "hidden_sizes": [8], '
@@ -212,7 +212,7 @@ def test_a_run_kept_as_metrics_only_counts_as_done(tmp_path: Path) -> None:
 
 
 def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path) -> None:
-    from idsrl.sweep import external_algo
+    from idsrl.experiments.sweep import external_algo
 
     configs = expand(SweepArgs(out=tmp_path, preset="study"))
     names = [str(c.out.relative_to(tmp_path)) for c in configs if c.out is not None]
@@ -349,6 +349,6 @@ def test_sigterm_to_a_sweep_stops_its_workers_with_a_checkpoint(tmp_path: Path) 
     while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not any(_alive(pid) for pid in workers), "a worker outlived the sweep"
-    from idsrl.checkpoint import list_checkpoints
+    from idsrl.train.checkpoint import list_checkpoints
 
     assert list_checkpoints(run), "the stopped run wrote no checkpoint to resume from"

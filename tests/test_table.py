@@ -1,4 +1,5 @@
-"""idsrl.table: Markdown tables of mean ± std (n) per group and task, from run directories."""
+"""idsrl.experiments.table: Markdown tables of mean ± std (n) per group and task, from run
+directories."""
 
 from __future__ import annotations
 
@@ -10,7 +11,14 @@ import pytest
 import tyro
 
 from idsrl.errors import ConfigError
-from idsrl.table import TableArgs, build_table, find_runs, format_step, run_table, task_name
+from idsrl.experiments.table import (
+    TableArgs,
+    build_table,
+    find_runs,
+    format_step,
+    run_table,
+    task_name,
+)
 
 SPARSE = "Hopper-v5-sparse0.9"
 

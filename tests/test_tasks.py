@@ -16,7 +16,7 @@ import torch
 from gymnasium import spaces
 
 from idsrl import Config, train
-from idsrl.config import resolve
+from idsrl.algo.config import resolve
 from idsrl.envs import (
     ACTION_COST_KEY,
     DENSE_REWARD_KEY,
@@ -32,7 +32,7 @@ from idsrl.envs import (
     success_threshold,
 )
 from idsrl.errors import ConfigError
-from idsrl.records import write_config
+from idsrl.train.records import write_config
 
 DMC_CARTPOLE = "dm_control/cartpole-swingup_sparse-v0"
 

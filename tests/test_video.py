@@ -1,4 +1,5 @@
-"""Videos of a trained agent (idsrl.video): GIF/MP4 writing and the OpenGL backend choice."""
+"""Videos of a trained agent (idsrl.experiments.video): GIF/MP4 writing and the OpenGL backend
+choice."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from idsrl import Agent, Config, train, video
+from idsrl import Agent, Config, train
 from idsrl.errors import ConfigError, EnvError
-from idsrl.video import record_video, select_gl_backend
+from idsrl.experiments import video
+from idsrl.experiments.video import record_video, select_gl_backend
 
 iio = pytest.importorskip("imageio.v3", reason="imageio is not installed (idsrl[video])")
 
@@ -286,7 +288,7 @@ def test_the_camera_follows_the_tracked_body(gl) -> None:
     import gymnasium as gym
     import mujoco
 
-    from idsrl.video import follow_tracked_body
+    from idsrl.experiments.video import follow_tracked_body
 
     env = gym.make("Hopper-v5", render_mode="rgb_array", width=64, height=64)
     try:

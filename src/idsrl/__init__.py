@@ -5,7 +5,7 @@ The public API: :func:`train`, :func:`train_seeds` (several seeds in one process
 """
 
 from idsrl.agent import Agent, TrainResult, train, train_seeds
-from idsrl.config import ALGOS, Config
+from idsrl.algo.config import ALGOS, Config
 
 __all__ = ["ALGOS", "Agent", "Config", "TrainResult", "train", "train_seeds"]
 __version__ = "0.1.0"

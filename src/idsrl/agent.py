@@ -14,8 +14,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from idsrl import acting
-from idsrl.checkpoint import (
+from idsrl.algo import acting
+from idsrl.algo.config import Config, from_json_dict, resolve, to_json_dict
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.io import run_lock
+from idsrl.envs import ActionScaler, build_env, env_dims
+from idsrl.errors import CheckpointError, ConfigError
+from idsrl.train.checkpoint import (
     describe_head,
     file_kind,
     load_latest,
@@ -23,15 +28,10 @@ from idsrl.checkpoint import (
     read_policy,
     save_policy,
 )
-from idsrl.config import Config, from_json_dict, resolve, to_json_dict
-from idsrl.envs import ActionScaler, build_env, env_dims
-from idsrl.errors import CheckpointError, ConfigError
-from idsrl.evaluation import eval_start_seed, evaluate_policy
-from idsrl.io import run_lock
-from idsrl.learner import EnsembleLearner
-from idsrl.resources import resolve_device
-from idsrl.rundir import check_run_dirs, clear_run, resume_config, run_configs
-from idsrl.trainer import Trainer
+from idsrl.train.evaluation import eval_start_seed, evaluate_policy
+from idsrl.train.resources import resolve_device
+from idsrl.train.rundir import check_run_dirs, clear_run, resume_config, run_configs
+from idsrl.train.trainer import Trainer
 
 __all__ = ["Agent", "TrainResult", "resume_config", "train", "train_seeds"]
 
@@ -150,7 +150,7 @@ class Agent:
     def evaluate(self, episodes: int = 10, seed: int | None = None) -> dict[str, float]:
         """Greedy returns on a fresh env of the agent's task (sparse and dense); episode i
         resets with ``seed + i``, by default the run's own evaluation start states
-        (:func:`idsrl.evaluation.eval_start_seed` of its seed)."""
+        (:func:`idsrl.train.evaluation.eval_start_seed` of its seed)."""
         env = build_env(self.config)
         first = eval_start_seed(self.config.seed) if seed is None else seed
         try:
@@ -201,7 +201,7 @@ def _load_policy_state(learner: EnsembleLearner, state: dict[str, Any], path: Pa
 
 @torch.no_grad()
 def _greedy_batch(learner: EnsembleLearner, obs: Tensor) -> Tensor:
-    """:func:`idsrl.acting.greedy_action` for a batch of observations ``[B, obs]`` of a
+    """:func:`idsrl.algo.acting.greedy_action` for a batch of observations ``[B, obs]`` of a
     one-seed learner, in one actor pass and one critic pass: ``[B, A]``."""
     assert learner.s == 1, "an Agent holds one seed's learner"
     batch, n = obs.shape[0], learner.n
@@ -228,7 +228,7 @@ class TrainResult:
 
 
 def train(config: Config, *, resume: bool = False, overwrite: bool = False) -> TrainResult:
-    """Train (or, with ``resume``, continue) a run; see :class:`idsrl.config.Config`."""
+    """Train (or, with ``resume``, continue) a run; see :class:`idsrl.algo.config.Config`."""
     if config.seeds is not None:
         raise ConfigError("config.seeds trains several runs: call idsrl.train_seeds(config), "
                           "which returns one TrainResult per seed")  # fmt: skip

@@ -12,7 +12,7 @@ from typing import Annotated, Any
 
 import tyro
 
-from idsrl.config import Config
+from idsrl.algo.config import Config
 from idsrl.errors import ConfigError, IdsrlError, NonFiniteError, TrainingInterrupted
 
 #: Exit codes: 0 done; 1 the run failed (NaN/inf, I/O error); 2 bad input (usage, config,
@@ -104,12 +104,12 @@ def _evaluate(cmd: EvaluateCommand) -> int:
     from idsrl.agent import Agent
 
     if cmd.video is not None:
-        from idsrl.video import check_video_path
+        from idsrl.experiments.video import check_video_path
 
         check_video_path(cmd.video)  # a bad file name fails before the agent is loaded
     agent = Agent.load(cmd.run_dir, device=cmd.device)
     if cmd.video is not None:
-        from idsrl.video import record_video
+        from idsrl.experiments.video import record_video
 
         width, height = cmd.video_size
         res = record_video(agent, cmd.video, cmd.episodes, cmd.seed, width=width,
@@ -162,13 +162,13 @@ def _train_defaults(argv: Sequence[str]) -> TrainCommand | None:
         raise ConfigError("give --resume DIR or --config FILE, not both (a resumed run keeps "
                           "its saved config)")  # fmt: skip
     if resume is not None:
-        from idsrl.rundir import is_seeds_root, resume_config, resume_seeds_config
+        from idsrl.train.rundir import is_seeds_root, resume_config, resume_seeds_config
 
         root = Path(resume)
         config = resume_seeds_config(root) if is_seeds_root(root) else resume_config(root)
         return TrainCommand(config=config, resume=root)
     if config_file is not None:
-        from idsrl.config import load_json
+        from idsrl.algo.config import load_json
 
         return TrainCommand(config=load_json(Path(config_file)), config_file=Path(config_file))
     return None
@@ -194,13 +194,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                     cmd, config=dataclasses.replace(cmd.config, out=cmd.resume)
                 )
             return _train(cmd)
-        from idsrl.bench import BenchArgs
-        from idsrl.bench_run import run_bench
         from idsrl.docs_tables import DocsTablesArgs, run_docs_tables
         from idsrl.envs.calibrate import CalibrateArgs, run_calibrate
-        from idsrl.plot import PlotArgs, plot_curves
-        from idsrl.sweep import SweepArgs, run_sweep
-        from idsrl.table import TableArgs, run_table
+        from idsrl.experiments.bench import BenchArgs
+        from idsrl.experiments.bench_run import run_bench
+        from idsrl.experiments.plot import PlotArgs, plot_curves
+        from idsrl.experiments.sweep import SweepArgs, run_sweep
+        from idsrl.experiments.table import TableArgs, run_table
 
         # Each subcommand: its typed arguments, and the function that runs them.
         commands: dict[str, tuple[type, Callable[[Any], object]]] = {

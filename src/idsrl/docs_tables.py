@@ -49,8 +49,8 @@ from pathlib import Path
 
 import tyro
 
+from idsrl.core.io import atomic_write_bytes
 from idsrl.errors import ConfigError
-from idsrl.io import atomic_write_bytes
 
 BEGIN = "<!-- generated:"
 END = "<!-- end generated -->"

@@ -21,7 +21,7 @@ from idsrl.envs.thresholds import check_sparsity, describe_shipped, shipped_entr
 from idsrl.errors import ConfigError, EnvError
 
 if TYPE_CHECKING:
-    from idsrl.config import Config
+    from idsrl.algo.config import Config
 
 DMC_NAMESPACE = "dm_control"
 """Gymnasium namespace of the DeepMind Control Suite envs that ``shimmy`` registers."""

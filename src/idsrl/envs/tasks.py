@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING
 from idsrl.errors import ConfigError
 
 if TYPE_CHECKING:
-    from idsrl.config import Config
+    from idsrl.algo.config import Config
 
 SUCCESS_THRESHOLDS: dict[str, float] = {
     "MountainCarContinuous-v0": 90.0,

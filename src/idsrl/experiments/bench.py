@@ -1,16 +1,16 @@
 """``idsrl bench``: env-steps/s, analytic FLOPs per env step and the machine's matmul rate.
 
-For every algorithm the benchmark builds a real :class:`~idsrl.trainer.Trainer`, fills its
+For every algorithm the benchmark builds a real :class:`~idsrl.train.trainer.Trainer`, fills its
 replay buffer with ``fill`` uniform-random steps, runs ``warmup`` untimed training steps and
 then times ``steps`` training steps of the trainer's own loop body (``env_step()`` then
 ``update()``: env stepping, acting, replay and every update). The work of one env step is
 counted analytically from the network shapes and the realised update-to-data ratio
-(:func:`idsrl.flops.env_step_flops`, which also states the FLOP convention), and compared
-with the rate of a batched matmul at the ensemble's shapes measured in the same process, one
-untimed bmm after every timed step (:class:`MatmulProbe`), so that both see the same load
-on a shared machine. Stable-Baselines3 SAC, when installed, is timed beside idsrl SAC
-(:mod:`idsrl.bench_sb3`); :mod:`idsrl.bench_run` runs them all and prints the table.
-SPEC §7.
+(:func:`idsrl.experiments.flops.env_step_flops`, which also states the FLOP convention), and
+compared with the rate of a batched matmul at the ensemble's shapes measured in the same
+process, one untimed bmm after every timed step (:class:`MatmulProbe`), so that both see the
+same load on a shared machine. Stable-Baselines3 SAC, when installed, is timed beside idsrl SAC
+(:mod:`idsrl.experiments.bench_sb3`); :mod:`idsrl.experiments.bench_run` runs them all and
+prints the table. SPEC §7.
 """
 
 from __future__ import annotations
@@ -25,17 +25,17 @@ from typing import Any, Literal, Protocol
 
 import torch
 
-from idsrl.config import Algo, Config, JsonDict, resolve
+from idsrl.algo.config import Algo, Config, JsonDict, resolve
+from idsrl.core.precision import onednn_bf16
 from idsrl.errors import ConfigError
-from idsrl.flops import (
+from idsrl.experiments.flops import (
     Shapes,
     acting_flops,
     actor_update_flops,
     critic_update_flops,
     env_step_flops,
 )
-from idsrl.precision import onednn_bf16
-from idsrl.resources import synchronize
+from idsrl.train.resources import synchronize
 
 # --- the machine's matmul rate --------------------------------------------------------------
 
@@ -163,12 +163,12 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
 
 
 class AlgoTimer:
-    """A :class:`~idsrl.trainer.Trainer` for one algorithm, filled and warmed up, that times
+    """A :class:`~idsrl.train.trainer.Trainer` for one algorithm, filled and warmed up, that times
     blocks of training steps (:meth:`run`) and sums them; :meth:`row` is the result."""
 
     def __init__(self, args: BenchArgs, algo: Algo, **changes: Any) -> None:
         from idsrl.envs import env_dims
-        from idsrl.trainer import Trainer
+        from idsrl.train.trainer import Trainer
 
         self.algo = algo
         self.trainer = trainer = Trainer(bench_config(args, algo, **changes))
@@ -312,11 +312,11 @@ def bench_rounds(
 
 
 class SeedsTimer:
-    """A :class:`~idsrl.trainer.Trainer` of ``seeds`` seeds, filled and warmed up
+    """A :class:`~idsrl.train.trainer.Trainer` of ``seeds`` seeds, filled and warmed up
     like :class:`AlgoTimer`; :meth:`run` returns the env steps of all seeds per second."""
 
     def __init__(self, args: BenchArgs, algo: Algo, seeds: int, **changes: Any) -> None:
-        from idsrl.trainer import Trainer
+        from idsrl.train.trainer import Trainer
 
         chosen = tuple(range(args.seed, args.seed + seeds))
         self.trainer = trainer = Trainer(bench_config(args, algo, seeds=chosen, **changes))

@@ -1,5 +1,6 @@
-"""``idsrl bench``'s run and report: every algorithm timed (:mod:`idsrl.bench`), Stable-Baselines3
-SAC beside idsrl SAC when installed (:mod:`idsrl.bench_sb3`), the printed table and the JSON."""
+"""``idsrl bench``'s run and report: every algorithm timed (:mod:`idsrl.experiments.bench`),
+Stable-Baselines3 SAC beside idsrl SAC when installed (:mod:`idsrl.experiments.bench_sb3`),
+the printed table and the JSON."""
 
 from __future__ import annotations
 
@@ -11,12 +12,18 @@ from typing import Any
 
 import torch
 
-from idsrl import bench_sb3
-from idsrl.bench import BenchArgs, bench_rounds, bench_seeds, matmul_dtypes, matmul_free_ceiling
+from idsrl.core.io import atomic_write_bytes
+from idsrl.core.precision import hardware_record
 from idsrl.errors import ConfigError
-from idsrl.io import atomic_write_bytes
-from idsrl.precision import hardware_record
-from idsrl.resources import resolve_device
+from idsrl.experiments import bench_sb3
+from idsrl.experiments.bench import (
+    BenchArgs,
+    bench_rounds,
+    bench_seeds,
+    matmul_dtypes,
+    matmul_free_ceiling,
+)
+from idsrl.train.resources import resolve_device
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:

@@ -16,8 +16,8 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
+from idsrl.core.typecheck import check_field_types
 from idsrl.errors import ConfigError
-from idsrl.typecheck import check_field_types
 
 # A dict given on the command line as one JSON string.
 JsonDict = Annotated[
@@ -173,7 +173,7 @@ class Config:
     sequence per episode and action dimension with a 1/f power spectrum (beta = 1) and unit
     variance at every step (Eberhard et al., ICLR 2023), as long as the env's time limit
     (1000 steps without one; a longer episode goes on with a fresh one), drawn anew at every
-    episode start by idsrl.noise (our own FFT generator: Timmer and Koenig's method, as in the
+    episode start by idsrl.core.noise (our own FFT generator: Timmer and Koenig's method, as in the
     colorednoise package, exactly normalised) from the seed's 'action_noise' stream, and
     checkpointed with the run. Under explore='sample' the chosen member samples with it;
     under 'ids' and 'ucb' every candidate (each of the k samples of each of the N actors)

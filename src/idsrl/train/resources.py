@@ -5,7 +5,7 @@ Everything here looks at the machine, not at the algorithm: :func:`resolve_devic
 :func:`warn_if_cpu_shared` warns before several torch threads share a busy CPU,
 :func:`check_memory` refuses a config whose replay and networks cannot fit
 (:func:`estimated_bytes`), and :func:`synchronize` waits for a device's queued work (for
-timings). The precision of the products is decided in :mod:`idsrl.precision`.
+timings). The precision of the products is decided in :mod:`idsrl.core.precision`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import warnings
 
 import torch
 
-from idsrl.config import Config
+from idsrl.algo.config import Config
 from idsrl.errors import ConfigError
 
 

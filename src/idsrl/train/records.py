@@ -22,13 +22,13 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from idsrl.acting_stats import COLUMNS
-from idsrl.config import Config, to_json_dict
+from idsrl.algo.acting_stats import COLUMNS
+from idsrl.algo.config import Config, to_json_dict
+from idsrl.core.io import atomic_write_bytes
+from idsrl.core.precision import hardware_record, precision_mode
 from idsrl.envs import env_record
 from idsrl.envs.tasks import success_threshold
-from idsrl.evaluation import solved_step
-from idsrl.io import atomic_write_bytes
-from idsrl.precision import hardware_record, precision_mode
+from idsrl.train.evaluation import solved_step
 
 METRIC_FIELDS = [
     "step", "eval_return_mean", "eval_return_std", "eval_dense_return_mean",
@@ -141,9 +141,9 @@ class ProgressSink(Sink):
 def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
     """``config.json``: the resolved config, the env's record, library versions, and what
     really ran: the precision mode (``float32``, ``bf16-implicit`` or ``bf16-explicit``,
-    :func:`idsrl.precision.precision_mode`), the device, the CPU model and its relevant flags
+    :func:`idsrl.core.precision.precision_mode`), the device, the CPU model and its relevant flags
     (or the CUDA device's name and capability) and the torch thread count
-    (:func:`idsrl.precision.hardware_record`).
+    (:func:`idsrl.core.precision.hardware_record`).
 
     A resumed run rewrites it; when the precision mode or the machine changed since the last
     write, the earlier ones are kept under ``"earlier"`` (oldest first), each with the step
@@ -220,7 +220,7 @@ class SummarySink(Sink):
     """``summary.json``, rewritten (atomically) at every row: the run's success threshold
     (``Config.success_threshold`` or the shipped one for its env, idsrl.envs.tasks), its
     ``solved_step`` (the first evaluation at or above it, null if none yet;
-    :func:`idsrl.evaluation.solved_step`), the last evaluation's step and return, and the
+    :func:`idsrl.train.evaluation.solved_step`), the last evaluation's step and return, and the
     number of rows. ``idsrl table`` computes the same from metrics.csv, so runs without this
     file (made before it existed) are counted too."""
 

@@ -23,9 +23,9 @@ from typing import Any, NoReturn
 import numpy as np
 import torch
 
+from idsrl.core.io import atomic_write_bytes
 from idsrl.errors import NonFiniteError, TrainingInterrupted
-from idsrl.io import atomic_write_bytes
-from idsrl.runstate import RunState
+from idsrl.train.runstate import RunState
 
 NONFINITE_REPORT = "nonfinite.json"
 #: The learner's running sums (``UpdateStats``) whose finiteness is counted per update.

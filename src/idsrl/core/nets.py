@@ -8,7 +8,7 @@ matrix product, the buffers and the skinny products are chosen here rather than 
   gradient buffer this function owns, and a 1-wide output layer's input gradient is an
   elementwise product, not a ``K = 1`` outer-product ``bmm`` (slow in MKL).
 - ``matmul_dtype`` bfloat16 has two implementations, chosen by one capability probe
-  (:func:`idsrl.precision.implicit_bf16_rounds`: does oneDNN on this CPU really round a
+  (:func:`idsrl.core.precision.implicit_bf16_rounds`: does oneDNN on this CPU really round a
   float32 product to bfloat16?):
 
   - on a CPU where the probe passes (AMX or AVX512-BF16 in practice), *implicit*
@@ -42,7 +42,7 @@ import torch
 from torch import Tensor, nn
 from torch.autograd.function import once_differentiable
 
-from idsrl import precision
+from idsrl.core import precision
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
@@ -211,8 +211,8 @@ class EnsembleMLP(nn.Module):
 
     def precision_mode(self) -> str:
         """``"float32"``, ``"bf16-implicit"`` or ``"bf16-explicit"`` on the current device
-        (:data:`idsrl.precision.PRECISION_MODES`); ``auto`` decides by
-        :func:`idsrl.precision.precision_mode`, the one capability probe."""
+        (:data:`idsrl.core.precision.PRECISION_MODES`); ``auto`` decides by
+        :func:`idsrl.core.precision.precision_mode`, the one capability probe."""
         if self.matmul_dtype == torch.float32:
             return "float32"
         if self.implementation != "auto":
@@ -245,7 +245,7 @@ class EnsembleMLP(nn.Module):
                 and not (on_cpu and precision.implicit_bf16_rounds())):  # fmt: skip
             raise ValueError(
                 "the implicit bfloat16 implementation needs a CPU whose oneDNN rounds float32 "
-                "matmuls to bfloat16 (idsrl.precision.implicit_bf16_rounds is False here: it "
+                "matmuls to bfloat16 (idsrl.core.precision.implicit_bf16_rounds is False here: it "
                 "would compute float32); use 'explicit' or 'auto'"
             )
         self.implementation = implementation

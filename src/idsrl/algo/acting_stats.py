@@ -1,11 +1,11 @@
 """What the acting rule chose, and whether the policies collapsed (issue 13): running sums.
 
 :class:`ActingStats` sums, on the device, one vector of diagnostics per behaviour step of the
-training loop (:func:`idsrl.acting.explore_action` with ``training=True``), and counts those
+training loop (:func:`idsrl.algo.acting.explore_action` with ``training=True``), and counts those
 steps on the host: no host sync per step. The learner reads the sums with its once-per-window
 sync (:meth:`EnsembleLearner.peek_stats`) and checkpoints them. :class:`RunningScale` is the
 running Q scale ``s`` of ``--ids-scale sigma`` (the eq. 6 variant of
-:func:`idsrl.formulas.scale_free_ids_scores`). The README's metrics.csv table defines every
+:func:`idsrl.core.formulas.scale_free_ids_scores`). The README's metrics.csv table defines every
 column.
 """
 
@@ -17,8 +17,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from idsrl import formulas as fm
-from idsrl.config import Config
+from idsrl.algo.config import Config
+from idsrl.core import formulas as fm
 
 #: Averaged over the window's behaviour steps after ``learning_starts`` (every algorithm).
 #: ``member_spread`` (last) applies only where N > 1.

@@ -12,11 +12,11 @@ on sparse Hopper, docs/results/sensitivity/README.md).
 
 ``--preset study`` is the learning study of docs/results/study/README.md, in stages run in
 order: (1) ids and sac on Hopper-v5 dense and sparse (0.9), with Stable-Baselines3's SAC on
-dense Hopper as the external reference of the sac preset (``sb3-sac``, :mod:`idsrl.sb3_reference`);
-(2) sunrise and ids-fixed on the same tasks; (3) ids and sac on sparse Walker2d-v5; three
-seeds, 100K steps. ``--results DIR`` copies every finished run's config.json and metrics.csv
-to ``DIR`` (the results tree kept in git) and counts a run finished there as done, so a
-study runs in parts over several sittings.
+dense Hopper as the external reference of the sac preset (``sb3-sac``,
+:mod:`idsrl.experiments.sb3_reference`); (2) sunrise and ids-fixed on the same tasks; (3) ids
+and sac on sparse Walker2d-v5; three seeds, 100K steps. ``--results DIR`` copies every finished
+run's config.json and metrics.csv to ``DIR`` (the results tree kept in git) and counts a run
+finished there as done, so a study runs in parts over several sittings.
 
 Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
 cut off part-way leaves every cell with fewer seeds rather than some cells with none.
@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from idsrl.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
+from idsrl.algo.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
 from idsrl.errors import ConfigError, TrainingInterrupted
 
 #: Evaluation schedule of the studies' 50K-step runs (no TensorBoard: only metrics.csv and
@@ -216,7 +216,7 @@ def run_state(config: Config, kept: Path | None = None) -> str:
     trained over; so is a run whose copy ``kept`` (its directory in ``--results``) is
     finished. An external reference run (``sb3-sac``) has no checkpoints: unfinished, it is
     new (it starts over)."""
-    from idsrl.checkpoint import list_checkpoints
+    from idsrl.train.checkpoint import list_checkpoints
 
     assert config.out is not None
     if kept is not None and _logged_step(kept) >= config.steps:
@@ -262,7 +262,7 @@ def run_one(
     keep = keep or {}
     if config.seeds is not None:
         from idsrl.agent import train_seeds
-        from idsrl.rundir import run_configs
+        from idsrl.train.rundir import run_configs
 
         per_seed = run_configs(config)
         states = {run_state(c) for c in per_seed}
@@ -276,7 +276,7 @@ def run_one(
     if state == "done":
         return {"out": values["out"], "state": "skipped"}
     if external_algo(config) is not None:
-        from idsrl.sb3_reference import train_sb3_sac
+        from idsrl.experiments.sb3_reference import train_sb3_sac
 
         metrics = train_sb3_sac(config, overwrite=True)
     else:
@@ -295,7 +295,7 @@ def keep_results(run_dir: Path, target: str | None) -> None:
     copy is never half a file); no-op without a target."""
     if target is None:
         return
-    from idsrl.io import atomic_write_bytes
+    from idsrl.core.io import atomic_write_bytes
 
     for name in KEPT_FILES:
         atomic_write_bytes(Path(target) / name, (run_dir / name).read_bytes())
@@ -308,7 +308,7 @@ def _pack(configs: list[Config], states: list[str], per_process: int) -> list[Co
     todo = [(c, s) for c, s in zip(configs, states, strict=True) if s != "done"]
     if per_process <= 1:
         return [c for c, _ in todo]
-    from idsrl.checkpoint import list_checkpoints
+    from idsrl.train.checkpoint import list_checkpoints
 
     cells: dict[tuple[Path, str], list[Config]] = {}
     for c, state in todo:
@@ -490,7 +490,7 @@ def plot_sweep(
     matplotlib the sweep says so and draws nothing (its runs are complete without figures)."""
     import importlib.util
 
-    from idsrl.plot import PlotArgs, plot_curves
+    from idsrl.experiments.plot import PlotArgs, plot_curves
 
     if importlib.util.find_spec("matplotlib") is None:
         print("no figures: plotting needs matplotlib (pip install 'idsrl[plot]')")

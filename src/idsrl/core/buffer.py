@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from idsrl.seeding import torch_generator
+from idsrl.core.seeding import torch_generator
 
 
 @dataclass

@@ -14,7 +14,7 @@ import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from idsrl.config import Config, resolve
+from idsrl.algo.config import Config, resolve
 
 
 def mlp_forward_flops(sizes: Sequence[int], rows: int) -> int:

@@ -14,16 +14,37 @@ from __future__ import annotations
 
 import hashlib
 import io
+import pickle
 import re
 import struct
+import types
 import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from idsrl.core.io import atomic_write_bytes
 from idsrl.errors import CheckpointError
-from idsrl.io import atomic_write_bytes
+
+#: Modules of the classes that checkpoints pickle (the training episode,
+#: :class:`idsrl.train.runstate.EpisodeState`), under the names of the code that wrote them:
+#: before the package was laid out in layers (issue 26) they were top-level modules.
+MOVED_MODULES = {
+    "idsrl.runstate": "idsrl.train.runstate",
+    "idsrl.trainer": "idsrl.train.trainer",
+}
+
+
+class _Unpickler(pickle.Unpickler):
+    """Unpickles classes of the moved modules from where they live now."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        return super().find_class(MOVED_MODULES.get(module, module), name)
+
+
+#: What ``torch.load`` takes as its ``pickle_module``: pickle, with :class:`_Unpickler`.
+_PICKLE = types.SimpleNamespace(Unpickler=_Unpickler, load=pickle.load, __name__="pickle")
 
 MAGIC = b"IDSRLCK1"
 FORMAT_VERSION = 1
@@ -72,7 +93,8 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     if hashlib.sha256(payload).digest() != digest:
         raise CheckpointError(f"{path} is corrupt or truncated (checksum mismatch)")
     try:
-        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
+        state = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False,
+                           pickle_module=_PICKLE)  # fmt: skip
     except Exception as exc:  # a valid checksum over an unreadable payload
         raise CheckpointError(f"cannot unpickle checkpoint {path}: {exc}") from exc
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:

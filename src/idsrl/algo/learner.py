@@ -1,7 +1,7 @@
 """The one ensemble learner. IDS, SAC, REDQ and SUNRISE differ only in its configuration.
 
 Learning only: targets, losses and optimizer steps (SPEC §3-§5). Choosing actions lives in
-:mod:`idsrl.acting`, the environment loop in :mod:`idsrl.trainer`.
+:mod:`idsrl.algo.acting`, the environment loop in :mod:`idsrl.train.trainer`.
 
 One learner can also hold S independent runs (``seeds``: one per seed, as ``idsrl train
 --seeds`` trains them): every network then has ``S * N`` members along its leading axis, so a
@@ -25,14 +25,14 @@ from typing import Any, Protocol
 import torch
 from torch import Tensor
 
-from idsrl import formulas as fm
-from idsrl.acting_stats import ActingStats, RunningScale
-from idsrl.buffer import Batch, ReplayBuffer
-from idsrl.config import Config
-from idsrl.nets import EnsembleActor, EnsembleCritic, polyak_update
-from idsrl.optim import SlotAdam
-from idsrl.precision import resolve_matmul_dtype
-from idsrl.seeding import torch_generator
+from idsrl.algo.acting_stats import ActingStats, RunningScale
+from idsrl.algo.config import Config
+from idsrl.core import formulas as fm
+from idsrl.core.buffer import Batch, ReplayBuffer
+from idsrl.core.nets import EnsembleActor, EnsembleCritic, polyak_update
+from idsrl.core.optim import SlotAdam
+from idsrl.core.precision import resolve_matmul_dtype
+from idsrl.core.seeding import torch_generator
 
 _CPU_FUSED_ADAM = tuple(int(v) for v in torch.__version__.split(".")[:2]) >= (2, 4)
 
@@ -113,7 +113,7 @@ class EnsembleLearner:
         actors, critics = [], []
         for seed in self.seeds:
             # Each seed's initial weights are its single run's: actor, then critic, from the
-            # seed's ``weights`` stream (idsrl.seeding).
+            # seed's ``weights`` stream (idsrl.core.seeding).
             init = torch_generator(seed, "weights")
             prior = torch_generator(seed, "critic_prior") if beta > 0 else None
             actors.append(EnsembleActor(self.n, obs_dim, act_dim, hidden, init, low, ref))
@@ -167,7 +167,7 @@ class EnsembleLearner:
         # Index tensors of subsets of seeds (_blocks), kept so a partial update allocates none.
         self._block_index: dict[tuple[tuple[int, ...], int], Tensor] = {}
         # Diagnostics of the behaviour steps, and the running Q scale of --ids-scale sigma:
-        # acting (idsrl.acting) writes them, peek_stats reads the one and checkpoints both.
+        # acting (idsrl.algo.acting) writes them, peek_stats reads the one and checkpoints both.
         # One of each per seed (the first is the one run's).
         self.seed_acting = [ActingStats(config, device) for _ in self.seeds]
         self.seed_scales = [RunningScale(config, device) for _ in self.seeds]

@@ -21,14 +21,14 @@ Roles and who draws from them:
 - ``global``: Python's ``random``, NumPy's and torch's global generators (nothing of idsrl
   draws from them; third-party code might).
 - ``action_noise``: the pink noise sequences of the behaviour actions under
-  ``action_noise='pink'`` (a NumPy ``Generator``; :mod:`idsrl.noise`). Appended last, so
+  ``action_noise='pink'`` (a NumPy ``Generator``; :mod:`idsrl.core.noise`). Appended last, so
   every earlier role keeps its stream.
 - ``critic_prior``: the fixed random prior networks of the critics under
-  ``critic_prior_scale > 0`` (a CPU ``torch.Generator``; :class:`idsrl.nets.EnsembleCritic`),
+  ``critic_prior_scale > 0`` (a CPU ``torch.Generator``; :class:`idsrl.core.nets.EnsembleCritic`),
   drawn once when the learner is built. Appended after ``action_noise``; with the prior off
   nothing draws from it.
 
-The greedy evaluations keep their own fixed start states (``idsrl.evaluation.
+The greedy evaluations keep their own fixed start states (``idsrl.train.evaluation.
 eval_start_seed``), so every evaluation of a run starts from the same states.
 
 A torch CPU generator uses only the low 32 bits of its seed (mt19937), so a torch stream is

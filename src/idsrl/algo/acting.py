@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from idsrl import formulas as fm
-from idsrl.acting_stats import ActingStats
-from idsrl.learner import EnsembleLearner
+from idsrl.algo.acting_stats import ActingStats
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core import formulas as fm
 
 
 @dataclass
@@ -86,7 +86,7 @@ def explore_action(
     learner's generator: ``[A]`` under ``explore='sample'`` (the action is
     ``tanh(mean + std * noise)`` of the chosen member), ``[N*k*A]`` under ``'ids'`` (k = 1
     under ``'ucb'``), one slice per candidate, member-major (the training loop passes the
-    run's pink noise under ``action_noise='pink'``, :mod:`idsrl.noise`; without it, e.g.
+    run's pink noise under ``action_noise='pink'``, :mod:`idsrl.core.noise`; without it, e.g.
     ``Agent.act(explore=True)``, the samples are white noise whatever the config).
     """
     given = None if noise is None else noise.unsqueeze(0)

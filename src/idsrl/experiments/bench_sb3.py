@@ -10,14 +10,14 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from idsrl.bench import BenchArgs, bench_config, bench_rounds
 from idsrl.envs import build_env
-from idsrl.resources import resolve_device, synchronize
+from idsrl.experiments.bench import BenchArgs, bench_config, bench_rounds
+from idsrl.train.resources import resolve_device, synchronize
 
 
 class SB3Timer:
     """Stable-Baselines3 SAC on the same task and settings, timed in blocks like
-    :class:`~idsrl.bench.AlgoTimer`.
+    :class:`~idsrl.experiments.bench.AlgoTimer`.
 
     Same widths, batch, buffer, learning rate, gamma, tau, one gradient step per env step;
     the fill runs SB3's own uniform-random warm-up, then ``warmup`` untimed training steps.
@@ -79,7 +79,8 @@ def bench_sb3(args: BenchArgs) -> dict[str, Any] | None:
 
 def paired_sac_sb3(args: BenchArgs) -> tuple[dict[str, Any], dict[str, Any]]:
     """idsrl SAC and SB3 SAC in ``args.rounds`` alternating blocks of ``args.steps`` steps
-    (:func:`idsrl.bench.bench_rounds`); returns idsrl's first-precision row and SB3's."""
+    (:func:`idsrl.experiments.bench.bench_rounds`); returns idsrl's first-precision row and
+    SB3's."""
     rows, peer = bench_rounds(args, "sac", SB3Timer(args))
     assert peer is not None
     return rows[0], peer

@@ -1,12 +1,12 @@
 """The run state: everything a checkpoint holds, how it is saved, and how it is restored.
 
-A checkpoint (see :mod:`idsrl.checkpoint` for the file format) is the dict of
+A checkpoint (see :mod:`idsrl.train.checkpoint` for the file format) is the dict of
 :meth:`RunState.state_dict`: the config, the step, the learner and the replay buffer (their
 own ``state_dict``), the warm-up actions' rng, the training episode in progress, the last
 observation, the training returns (as the env gives them, and dense), the metrics rows, the
 training wall time, the host sums of the learner's statistics since the last row and, under
 ``action_noise='pink'``, the pink noise (its generator, the episode's sequence and the
-position in it; :class:`idsrl.noise.PinkActionNoise`). A MuJoCo env cannot be pickled, so the
+position in it; :class:`idsrl.core.noise.PinkActionNoise`). A MuJoCo env cannot be pickled, so the
 episode is kept as its reset (seed and the env's rng state) and its actions, and a resume
 replays them (:meth:`RunState.restore`), checking that the env lands on the saved
 observation.
@@ -23,15 +23,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from idsrl.buffer import ReplayBuffer
-from idsrl.checkpoint import load_latest, quarantine_newer, save_checkpoint
-from idsrl.config import Config, to_json_dict
+from idsrl.algo.config import Config, to_json_dict
+from idsrl.algo.learner import EnsembleLearner
+from idsrl.core.buffer import ReplayBuffer
+from idsrl.core.noise import make_action_noise, noise_streams
+from idsrl.core.seeding import int_seed, numpy_generator
 from idsrl.errors import CheckpointError, ConfigError, EnvError
-from idsrl.evaluation import MEAN_STATS, HostStats
-from idsrl.learner import EnsembleLearner
-from idsrl.noise import make_action_noise, noise_streams
-from idsrl.records import METRIC_FIELDS
-from idsrl.seeding import int_seed, numpy_generator
+from idsrl.train.checkpoint import load_latest, quarantine_newer, save_checkpoint
+from idsrl.train.evaluation import MEAN_STATS, HostStats
+from idsrl.train.records import METRIC_FIELDS
 
 
 @dataclass

@@ -6,7 +6,7 @@ appended when the run's ``sparsity`` is set and non-zero, or ``-tau<threshold>``
 the names the sweep gives its directories, for the tasks a sweep runs. Dense tasks come
 first, then sparse ones, each sorted by name. Rows are groups of runs (by default per
 algorithm; ``group_by`` names the config.json fields whose values name a row, as in
-:mod:`idsrl.plot`), or single runs with ``layout="runs"``.
+:mod:`idsrl.experiments.plot`), or single runs with ``layout="runs"``.
 
 **The spread convention.** Every ``±`` of the project's tables and plots is the sample
 standard deviation over the runs (seeds), ddof = 1; a cell of one run shows its value
@@ -66,12 +66,12 @@ from typing import Any, Literal
 import numpy as np
 import tyro
 
+from idsrl.core.io import atomic_write_bytes
 from idsrl.envs.tasks import shipped_success_threshold
 from idsrl.errors import ConfigError
-from idsrl.evaluation import solved_step
-from idsrl.io import atomic_write_bytes
-from idsrl.plot import label_part, read_run
-from idsrl.records import run_fields
+from idsrl.experiments.plot import label_part, read_run
+from idsrl.train.evaluation import solved_step
+from idsrl.train.records import run_fields
 
 #: The default reported steps are the multiples of this many environment steps.
 DEFAULT_EVERY = 50_000
@@ -107,7 +107,7 @@ class TableArgs:
     eval_dense_return_mean beside a sparse run's return)."""
     group_by: tuple[str, ...] = ("algo",)
     """config.json fields naming a row, e.g. 'algo ids_eta' (non-strings show as 'ids_eta=10'),
-    or what ran: 'algo precision_mode', 'algo cpu' (idsrl.records.RECORD_FIELDS)."""
+    or what ran: 'algo precision_mode', 'algo cpu' (idsrl.train.records.RECORD_FIELDS)."""
     auc: bool = True
     """Add an AUC column per task (--layout steps): each run's mean over training (trapezoid
     rule), averaged."""

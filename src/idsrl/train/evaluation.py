@@ -18,10 +18,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from idsrl import acting
-from idsrl.acting_stats import COUNTS, WEIGHT_OF
+from idsrl.algo import acting
+from idsrl.algo.acting_stats import COUNTS, WEIGHT_OF
+from idsrl.algo.learner import EnsembleLearner
 from idsrl.envs import ActionScaler
-from idsrl.learner import EnsembleLearner
 
 #: The learner statistics of a row: env-step-weighted means over the row's window.
 MEAN_STATS = ("target_var", "critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean",
@@ -133,7 +133,7 @@ class HostStats:
 
     ``sums`` holds the update and acting-step counts as they are and every other statistic
     times the steps it averaged over: the env steps that updated (``weight``), or for the
-    acting diagnostics (:data:`idsrl.acting_stats.WEIGHT_OF`) their own step count. A
+    acting diagnostics (:data:`idsrl.algo.acting_stats.WEIGHT_OF`) their own step count. A
     checkpoint keeps both.
     """
 

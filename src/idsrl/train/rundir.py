@@ -17,9 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from idsrl.checkpoint import checkpoint_path, list_checkpoints, load_latest, read_checkpoint
-from idsrl.config import Config, from_json_dict, resolve
+from idsrl.algo.config import Config, from_json_dict, resolve
 from idsrl.errors import CheckpointError, ConfigError
+from idsrl.train.checkpoint import checkpoint_path, list_checkpoints, load_latest, read_checkpoint
 
 #: What a run writes in its directory (``--overwrite`` deletes exactly these).
 RUN_FILES = ("checkpoints", "tb", "metrics.csv", "config.json", "nonfinite.json")

@@ -9,12 +9,12 @@ every step, instead of i.i.d. ``N(0, 1)`` draws. A new sequence starts with ever
 The sequences are drawn by :func:`powerlaw_sequences`, the FFT method of Timmer and Koenig
 (1995) that the paper's code uses through the ``colorednoise`` package, here in a few lines
 of our own with the exact per-step normalisation (see there), from a NumPy generator on the
-run's ``action_noise`` stream (:mod:`idsrl.seeding`). A sequence is as long
+run's ``action_noise`` stream (:mod:`idsrl.core.seeding`). A sequence is as long
 as the env's episodes (its time limit, e.g. 200 steps on Pendulum-v1, 999 on
 MountainCarContinuous-v0; :data:`DEFAULT_LENGTH` where the env has none); an episode that
 outlasts it goes on with a fresh sequence.
 
-:class:`PinkActionNoise` is part of a run's state (:class:`idsrl.runstate.RunState` holds
+:class:`PinkActionNoise` is part of a run's state (:class:`idsrl.train.runstate.RunState` holds
 one per run and advances it with every env step, the warm-up's too; its generator state,
 the current sequence and the position in it are checkpointed), so a resumed run continues
 on exactly the numbers the uninterrupted one draws, and every seed of ``--seeds`` draws its
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from idsrl.seeding import numpy_generator
+from idsrl.core.seeding import numpy_generator
 
 #: The power-law exponent beta of the spectrum ``S(f) ∝ 1 / f**beta``: 1 is pink noise.
 PINK_EXPONENT = 1.0
@@ -167,7 +167,7 @@ def make_action_noise(
 def noise_tensor(noises: list[PinkActionNoise | None], device: torch.device) -> Tensor | None:
     """The current step's noise of every run (seed ``i``'s in row ``i``) as a float32
     ``[S, streams * act_dim]`` tensor on ``device``, what
-    :func:`idsrl.acting.explore_actions` takes; None when the runs act with white noise."""
+    :func:`idsrl.algo.acting.explore_actions` takes; None when the runs act with white noise."""
     if all(n is None for n in noises):
         return None
     rows = []
