@@ -15,7 +15,7 @@ from idsrl.algo import acting
 from idsrl.algo.acting_stats import CHOICE_FIELDS, COLUMNS, POLICY_FIELDS
 from idsrl.algo.config import Config, resolve
 from idsrl.algo.learner import EnsembleLearner
-from idsrl.train.evaluation import HostStats
+from idsrl.training.evaluation import HostStats
 
 CPU = torch.device("cpu")
 OBS, ACT = 3, 2

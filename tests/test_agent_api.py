@@ -17,7 +17,7 @@ from idsrl import Agent, Config, train
 from idsrl.algo.config import resolve
 from idsrl.algo.learner import EnsembleLearner
 from idsrl.errors import CheckpointError
-from idsrl.train.checkpoint import (
+from idsrl.training.checkpoint import (
     POLICY_FORMAT_VERSION,
     POLICY_MAGIC,
     list_checkpoints,

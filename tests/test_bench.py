@@ -129,7 +129,7 @@ def test_replay_nbytes_is_the_analytic_count() -> None:
 
 
 def test_threads_config_sets_torch_threads() -> None:
-    from idsrl.train.trainer import Trainer
+    from idsrl.training.trainer import Trainer
 
     before = torch.get_num_threads()
     try:
@@ -193,13 +193,13 @@ def test_bench_overrides_reach_the_benchmarked_config() -> None:
 
 
 def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) -> None:
-    from idsrl.train.resources import SharedCPUWarning, warn_if_cpu_shared
+    from idsrl.training.resources import SharedCPUWarning, warn_if_cpu_shared
 
     config = resolve(Config(env="Pendulum-v1"))
     cpu = torch.device("cpu")
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
-    monkeypatch.setattr("idsrl.train.resources.runnable_others", lambda: 1)
+    monkeypatch.setattr("idsrl.training.resources.runnable_others", lambda: 1)
     for load in (3.6, 1.0):  # 1.0: one other busy process leaves one core for two threads
         monkeypatch.setattr("os.getloadavg", lambda load=load: (load, 3.0, 2.0))
         with pytest.warns(SharedCPUWarning, match="--threads 1"):
@@ -213,15 +213,15 @@ def test_a_busy_cpu_with_several_threads_warns(monkeypatch: pytest.MonkeyPatch) 
         warn_if_cpu_shared(config, cpu)  # a quiet machine
         # a load average left behind by work that has ended (pip, say): nothing runs now
         monkeypatch.setattr("os.getloadavg", lambda: (1.0, 0.5, 0.5))
-        monkeypatch.setattr("idsrl.train.resources.runnable_others", lambda: 0)
+        monkeypatch.setattr("idsrl.training.resources.runnable_others", lambda: 0)
         warn_if_cpu_shared(config, cpu)
-    monkeypatch.setattr("idsrl.train.resources.runnable_others", lambda: None)  # not Linux
+    monkeypatch.setattr("idsrl.training.resources.runnable_others", lambda: None)  # not Linux
     with pytest.warns(SharedCPUWarning):
         warn_if_cpu_shared(config, cpu)
 
 
 def test_runnable_others_reads_the_fourth_field_of_proc_loadavg(tmp_path: Path) -> None:
-    from idsrl.train.resources import runnable_others
+    from idsrl.training.resources import runnable_others
 
     loadavg = tmp_path / "loadavg"
     loadavg.write_text("0.71 1.02 1.40 3/118 12630\n")

@@ -277,7 +277,7 @@ def test_dm_control_cartpole_swingup_sparse_builds_and_steps(dmc: None) -> None:
 def test_dm_control_np_random_is_a_gymnasium_generator(dmc: None) -> None:
     """shimmy's np_random is dm_control's RandomState; make_env's is Gymnasium's Generator,
     and restoring its state before a seedless reset replays the episode's start (what a
-    resumed run relies on, idsrl.train.runstate)."""
+    resumed run relies on, idsrl.training.runstate)."""
     env = make_env(DMC_CARTPOLE)
     base = env.unwrapped
     assert isinstance(base.np_random, np.random.Generator)

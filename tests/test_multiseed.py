@@ -12,7 +12,7 @@ import torch
 
 import idsrl_faults
 from idsrl.cli import main
-from idsrl.train.checkpoint import list_checkpoints
+from idsrl.training.checkpoint import list_checkpoints
 
 TIMING = {"wall_time", "env_steps_per_s"}
 FLAGS = [

@@ -29,8 +29,8 @@ from idsrl.core.noise import (
 )
 from idsrl.core.seeding import numpy_generator
 from idsrl.envs import make_env
-from idsrl.train.checkpoint import list_checkpoints, read_checkpoint
-from idsrl.train.trainer import Trainer
+from idsrl.training.checkpoint import list_checkpoints, read_checkpoint
+from idsrl.training.trainer import Trainer
 
 CPU = torch.device("cpu")
 TIMING = {"wall_time", "env_steps_per_s"}

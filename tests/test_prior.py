@@ -20,7 +20,7 @@ from idsrl.cli import main
 from idsrl.core.buffer import ReplayBuffer, SeedReplay
 from idsrl.core.nets import EnsembleCritic, EnsembleMLP
 from idsrl.errors import ConfigError
-from idsrl.train.checkpoint import list_checkpoints, read_checkpoint
+from idsrl.training.checkpoint import list_checkpoints, read_checkpoint
 
 CPU = torch.device("cpu")
 OBS, ACT = 4, 2

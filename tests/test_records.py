@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from idsrl.train.records import run_fields
+from idsrl.training.records import run_fields
 
 
 def test_run_fields_of_a_recorded_run() -> None:
@@ -38,7 +38,7 @@ def test_run_fields_of_a_run_from_before_the_record() -> None:
 def test_solved_step_is_the_first_evaluation_at_or_above_the_threshold() -> None:
     import math
 
-    from idsrl.train.evaluation import solved_step
+    from idsrl.training.evaluation import solved_step
 
     rows = [{"step": 5000.0, "eval_return_mean": 89.9}, {"step": 7500.0,
             "eval_return_mean": math.nan}, {"step": 10_000.0, "eval_return_mean": 90.0},
@@ -52,7 +52,7 @@ def test_solved_step_is_the_first_evaluation_at_or_above_the_threshold() -> None
 def test_the_summary_file_follows_the_rows_and_a_resume(tmp_path: Path) -> None:
     import json
 
-    from idsrl.train.records import SummarySink
+    from idsrl.training.records import SummarySink
 
     sink = SummarySink(tmp_path / "summary.json", 90.0)
     sink.resume(0, [])
@@ -71,7 +71,7 @@ def test_the_summary_file_follows_the_rows_and_a_resume(tmp_path: Path) -> None:
 def test_solved_step_reads_the_envs_own_return_where_there_is_one() -> None:
     """With --action-cost (or a sparse reward) the trained return differs from the env's
     own, in which the thresholds are stated: the dense column decides."""
-    from idsrl.train.evaluation import solved_step
+    from idsrl.training.evaluation import solved_step
 
     rows = [{"step": 5000.0, "eval_return_mean": 40.0, "eval_dense_return_mean": 95.0}]
     assert solved_step(rows, 90.0) == 5000

@@ -30,15 +30,15 @@ from idsrl.agent import resume_config
 from idsrl.algo.learner import EnsembleLearner
 from idsrl.cli import main
 from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
-from idsrl.train.checkpoint import (
+from idsrl.training.checkpoint import (
     CheckpointFallbackWarning,
     list_checkpoints,
     load_latest,
     read_checkpoint,
 )
-from idsrl.train.guards import NONFINITE_REPORT
-from idsrl.train.records import METRIC_FIELDS
-from idsrl.train.trainer import Trainer
+from idsrl.training.guards import NONFINITE_REPORT
+from idsrl.training.records import METRIC_FIELDS
+from idsrl.training.trainer import Trainer
 
 TIMING = {"wall_time", "env_steps_per_s"}
 SRC = Path(idsrl.__file__).resolve().parents[1]
@@ -216,11 +216,11 @@ def test_checkpoints_that_pickled_the_episode_under_an_old_module_still_load(
 ) -> None:
     """Checkpoints written before the run state had its own module (``idsrl.trainer``) and
     before the package was laid out in layers (``idsrl.runstate``) pickled the episode under
-    those names; they load (idsrl.train.checkpoint.MOVED_MODULES)."""
+    those names; they load (idsrl.training.checkpoint.MOVED_MODULES)."""
     import sys
     import types
 
-    from idsrl.train.runstate import EpisodeState
+    from idsrl.training.runstate import EpisodeState
 
     out = tmp_path / "run"
     trainer = Trainer(cfg(out))
@@ -235,7 +235,10 @@ def test_checkpoints_that_pickled_the_episode_under_an_old_module_still_load(
     try:
         (path,) = trainer.save_checkpoints()
     finally:
-        EpisodeState.__module__, EpisodeState.__qualname__ = "idsrl.train.runstate", "EpisodeState"
+        EpisodeState.__module__, EpisodeState.__qualname__ = (
+            "idsrl.training.runstate",
+            "EpisodeState",
+        )
         monkeypatch.undo()
     assert module not in sys.modules
     assert module.encode() in path.read_bytes()

@@ -18,8 +18,8 @@ from idsrl.envs import build_env
 from idsrl.errors import ConfigError
 from idsrl.experiments import sb3_reference
 from idsrl.experiments.sb3_reference import SB3_ALGO, train_sb3_sac
-from idsrl.train.evaluation import eval_start_seed, evaluate_policy
-from idsrl.train.records import METRIC_FIELDS
+from idsrl.training.evaluation import eval_start_seed, evaluate_policy
+from idsrl.training.records import METRIC_FIELDS
 
 
 def tiny(out: Path | None, **changes: Any) -> Config:

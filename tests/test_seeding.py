@@ -11,7 +11,7 @@ from gymnasium.utils.seeding import np_random
 
 from idsrl.algo.config import Config
 from idsrl.core import seeding
-from idsrl.train.evaluation import eval_start_seed
+from idsrl.training.evaluation import eval_start_seed
 
 SEEDS = range(10)
 PREFIX = 8  # draws compared per stream
@@ -83,7 +83,7 @@ def test_the_check_finds_the_old_overlapping_scheme() -> None:
 def test_a_run_draws_every_role_from_its_own_stream() -> None:
     """The generators a lone run builds hold exactly its streams (wiring, not just the
     scheme): weights, noise, replay, masks, warm-up, the env's first reset."""
-    from idsrl.train.trainer import Trainer
+    from idsrl.training.trainer import Trainer
 
     config = Config(algo="ids", env="Pendulum-v1", seed=3, steps=30, learning_starts=10,
                     num_members=2, hidden_sizes=(8,), batch_size=4, buffer_size=32,

@@ -349,6 +349,6 @@ def test_sigterm_to_a_sweep_stops_its_workers_with_a_checkpoint(tmp_path: Path) 
     while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not any(_alive(pid) for pid in workers), "a worker outlived the sweep"
-    from idsrl.train.checkpoint import list_checkpoints
+    from idsrl.training.checkpoint import list_checkpoints
 
     assert list_checkpoints(run), "the stopped run wrote no checkpoint to resume from"

@@ -32,7 +32,7 @@ from idsrl.envs import (
     success_threshold,
 )
 from idsrl.errors import ConfigError
-from idsrl.train.records import write_config
+from idsrl.training.records import write_config
 
 DMC_CARTPOLE = "dm_control/cartpole-swingup_sparse-v0"
 

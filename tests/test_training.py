@@ -15,10 +15,10 @@ from idsrl.agent import resume_config
 from idsrl.algo.acting_stats import CHOICE_FIELDS
 from idsrl.algo.config import resolve
 from idsrl.errors import ConfigError
-from idsrl.train import trainer
-from idsrl.train.checkpoint import list_checkpoints, read_checkpoint, save_checkpoint
-from idsrl.train.evaluation import HostStats, eval_start_seed, metrics_row
-from idsrl.train.records import METRIC_FIELDS
+from idsrl.training import trainer
+from idsrl.training.checkpoint import list_checkpoints, read_checkpoint, save_checkpoint
+from idsrl.training.evaluation import HostStats, eval_start_seed, metrics_row
+from idsrl.training.records import METRIC_FIELDS
 
 # Wall-clock columns differ between any two runs; everything else must repeat exactly.
 TIMING = {"wall_time", "env_steps_per_s"}

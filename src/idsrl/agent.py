@@ -20,7 +20,7 @@ from idsrl.algo.learner import EnsembleLearner
 from idsrl.core.io import run_lock
 from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import CheckpointError, ConfigError
-from idsrl.train.checkpoint import (
+from idsrl.training.checkpoint import (
     describe_head,
     file_kind,
     load_latest,
@@ -28,10 +28,10 @@ from idsrl.train.checkpoint import (
     read_policy,
     save_policy,
 )
-from idsrl.train.evaluation import eval_start_seed, evaluate_policy
-from idsrl.train.resources import resolve_device
-from idsrl.train.rundir import check_run_dirs, clear_run, resume_config, run_configs
-from idsrl.train.trainer import Trainer
+from idsrl.training.evaluation import eval_start_seed, evaluate_policy
+from idsrl.training.resources import resolve_device
+from idsrl.training.rundir import check_run_dirs, clear_run, resume_config, run_configs
+from idsrl.training.trainer import Trainer
 
 __all__ = ["Agent", "TrainResult", "resume_config", "train", "train_seeds"]
 
@@ -150,7 +150,7 @@ class Agent:
     def evaluate(self, episodes: int = 10, seed: int | None = None) -> dict[str, float]:
         """Greedy returns on a fresh env of the agent's task (sparse and dense); episode i
         resets with ``seed + i``, by default the run's own evaluation start states
-        (:func:`idsrl.train.evaluation.eval_start_seed` of its seed)."""
+        (:func:`idsrl.training.evaluation.eval_start_seed` of its seed)."""
         env = build_env(self.config)
         first = eval_start_seed(self.config.seed) if seed is None else seed
         try:

@@ -162,7 +162,7 @@ def _train_defaults(argv: Sequence[str]) -> TrainCommand | None:
         raise ConfigError("give --resume DIR or --config FILE, not both (a resumed run keeps "
                           "its saved config)")  # fmt: skip
     if resume is not None:
-        from idsrl.train.rundir import is_seeds_root, resume_config, resume_seeds_config
+        from idsrl.training.rundir import is_seeds_root, resume_config, resume_seeds_config
 
         root = Path(resume)
         config = resume_seeds_config(root) if is_seeds_root(root) else resume_config(root)

@@ -1,7 +1,7 @@
 """The one ensemble learner. IDS, SAC, REDQ and SUNRISE differ only in its configuration.
 
 Learning only: targets, losses and optimizer steps (SPEC §3-§5). Choosing actions lives in
-:mod:`idsrl.algo.acting`, the environment loop in :mod:`idsrl.train.trainer`.
+:mod:`idsrl.algo.acting`, the environment loop in :mod:`idsrl.training.trainer`.
 
 One learner can also hold S independent runs (``seeds``: one per seed, as ``idsrl train
 --seeds`` trains them): every network then has ``S * N`` members along its leading axis, so a

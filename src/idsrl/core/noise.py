@@ -14,7 +14,7 @@ as the env's episodes (its time limit, e.g. 200 steps on Pendulum-v1, 999 on
 MountainCarContinuous-v0; :data:`DEFAULT_LENGTH` where the env has none); an episode that
 outlasts it goes on with a fresh sequence.
 
-:class:`PinkActionNoise` is part of a run's state (:class:`idsrl.train.runstate.RunState` holds
+:class:`PinkActionNoise` is part of a run's state (:class:`idsrl.training.runstate.RunState` holds
 one per run and advances it with every env step, the warm-up's too; its generator state,
 the current sequence and the position in it are checkpointed), so a resumed run continues
 on exactly the numbers the uninterrupted one draws, and every seed of ``--seeds`` draws its

@@ -28,7 +28,7 @@ Roles and who draws from them:
   drawn once when the learner is built. Appended after ``action_noise``; with the prior off
   nothing draws from it.
 
-The greedy evaluations keep their own fixed start states (``idsrl.train.evaluation.
+The greedy evaluations keep their own fixed start states (``idsrl.training.evaluation.
 eval_start_seed``), so every evaluation of a run starts from the same states.
 
 A torch CPU generator uses only the low 32 bits of its seed (mt19937), so a torch stream is

@@ -1,6 +1,6 @@
 """``idsrl bench``: env-steps/s, analytic FLOPs per env step and the machine's matmul rate.
 
-For every algorithm the benchmark builds a real :class:`~idsrl.train.trainer.Trainer`, fills its
+For every algorithm the benchmark builds a real :class:`~idsrl.training.trainer.Trainer`, fills its
 replay buffer with ``fill`` uniform-random steps, runs ``warmup`` untimed training steps and
 then times ``steps`` training steps of the trainer's own loop body (``env_step()`` then
 ``update()``: env stepping, acting, replay and every update). The work of one env step is
@@ -35,7 +35,7 @@ from idsrl.experiments.flops import (
     critic_update_flops,
     env_step_flops,
 )
-from idsrl.train.resources import synchronize
+from idsrl.training.resources import synchronize
 
 # --- the machine's matmul rate --------------------------------------------------------------
 
@@ -163,12 +163,12 @@ def bench_config(args: BenchArgs, algo: Algo, **changes: Any) -> Config:
 
 
 class AlgoTimer:
-    """A :class:`~idsrl.train.trainer.Trainer` for one algorithm, filled and warmed up, that times
-    blocks of training steps (:meth:`run`) and sums them; :meth:`row` is the result."""
+    """A :class:`~idsrl.training.trainer.Trainer` for one algorithm, filled and warmed up, that
+    times blocks of training steps (:meth:`run`) and sums them; :meth:`row` is the result."""
 
     def __init__(self, args: BenchArgs, algo: Algo, **changes: Any) -> None:
         from idsrl.envs import env_dims
-        from idsrl.train.trainer import Trainer
+        from idsrl.training.trainer import Trainer
 
         self.algo = algo
         self.trainer = trainer = Trainer(bench_config(args, algo, **changes))
@@ -312,11 +312,11 @@ def bench_rounds(
 
 
 class SeedsTimer:
-    """A :class:`~idsrl.train.trainer.Trainer` of ``seeds`` seeds, filled and warmed up
+    """A :class:`~idsrl.training.trainer.Trainer` of ``seeds`` seeds, filled and warmed up
     like :class:`AlgoTimer`; :meth:`run` returns the env steps of all seeds per second."""
 
     def __init__(self, args: BenchArgs, algo: Algo, seeds: int, **changes: Any) -> None:
-        from idsrl.train.trainer import Trainer
+        from idsrl.training.trainer import Trainer
 
         chosen = tuple(range(args.seed, args.seed + seeds))
         self.trainer = trainer = Trainer(bench_config(args, algo, seeds=chosen, **changes))

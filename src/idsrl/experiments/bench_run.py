@@ -23,7 +23,7 @@ from idsrl.experiments.bench import (
     matmul_dtypes,
     matmul_free_ceiling,
 )
-from idsrl.train.resources import resolve_device
+from idsrl.training.resources import resolve_device
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:

@@ -12,7 +12,7 @@ from typing import Any
 
 from idsrl.envs import build_env
 from idsrl.experiments.bench import BenchArgs, bench_config, bench_rounds
-from idsrl.train.resources import resolve_device, synchronize
+from idsrl.training.resources import resolve_device, synchronize
 
 
 class SB3Timer:

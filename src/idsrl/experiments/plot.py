@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from idsrl.errors import ConfigError
-from idsrl.train.records import run_fields
+from idsrl.training.records import run_fields
 
 
 @dataclass
@@ -43,7 +43,7 @@ class PlotArgs:
     """config.json fields whose values name a group (one line each), e.g. 'algo
     precision_mode' to compare precisions as they ran (float32, bf16-implicit,
     bf16-explicit), or 'algo cpu' to compare machines; beside the config's own fields:
-    precision_mode, cpu and torch_threads (idsrl.train.records.RECORD_FIELDS). A non-string value
+    precision_mode, cpu and torch_threads (idsrl.training.records.RECORD_FIELDS). A non-string value
     shows as 'field=value' (ids_eta=10), and a sparse run's label gets ' (sparse)' in a
     single panel."""
     layout: Literal["auto", "single", "grid"] = "auto"

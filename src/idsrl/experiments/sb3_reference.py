@@ -1,11 +1,12 @@
 """Stable-Baselines3's SAC as an external reference for idsrl's ``sac`` preset.
 
 :func:`train_sb3_sac` trains SB3's SAC on the task idsrl builds (:func:`idsrl.envs.build_env`,
-sparse tasks included) with the preset's hyper-parameters, evaluates it on idsrl's schedule
-with idsrl's :func:`~idsrl.train.evaluation.evaluate_policy` on idsrl's start states, and writes a
-run directory (``metrics.csv`` with every column of :data:`idsrl.train.records.METRIC_FIELDS`,
-``config.json`` with ``"algo": "sb3-sac"``) that ``idsrl plot`` and ``idsrl table`` read like
-any idsrl run. Stable-Baselines3 is optional: ``pip install 'idsrl[bench]'``.
+sparse tasks included) with the preset's hyper-parameters, evaluates it on idsrl's schedule with
+idsrl's :func:`~idsrl.training.evaluation.evaluate_policy` on idsrl's start states, and writes a
+run directory (``metrics.csv`` with every column of
+:data:`idsrl.training.records.METRIC_FIELDS`, ``config.json`` with ``"algo": "sb3-sac"``) that
+``idsrl plot`` and ``idsrl table`` read like any idsrl run. Stable-Baselines3 is optional: ``pip
+install 'idsrl[bench]'``.
 
 What matches: the env and its reward (sparse and dense), the first training reset (seed
 ``config.seed``), ``learning_starts`` uniform-random warm-up steps, then one gradient step
@@ -64,16 +65,16 @@ from idsrl.core.precision import hardware_record
 from idsrl.envs import build_env, env_record
 from idsrl.envs.make import package_version
 from idsrl.errors import ConfigError
-from idsrl.train.evaluation import (
+from idsrl.training.evaluation import (
     HostStats,
     dense_reward,
     eval_start_seed,
     evaluate_policy,
     metrics_row,
 )
-from idsrl.train.records import METRIC_FIELDS, CsvSink
-from idsrl.train.resources import resolve_device, set_threads, warn_if_cpu_shared
-from idsrl.train.rundir import RUN_FILES, clear_run
+from idsrl.training.records import METRIC_FIELDS, CsvSink
+from idsrl.training.resources import resolve_device, set_threads, warn_if_cpu_shared
+from idsrl.training.rundir import RUN_FILES, clear_run
 
 if TYPE_CHECKING:
     from stable_baselines3 import SAC
@@ -95,7 +96,7 @@ _FIXED = {k: v for k, v in ALGO_PRESETS["sac"].items()
 
 def train_sb3_sac(config: Config, *, overwrite: bool = False) -> list[dict[str, float]]:
     """Train Stable-Baselines3's SAC on ``config``'s task with its ``sac`` settings; return one
-    metrics row per evaluation (every column of :data:`~idsrl.train.records.METRIC_FIELDS`).
+    metrics row per evaluation (every column of :data:`~idsrl.training.records.METRIC_FIELDS`).
 
     ``config.algo`` must be ``"sac"`` (the preset it matches; see the module docstring for
     what matches and what does not). With ``config.out`` the run directory receives
@@ -232,7 +233,7 @@ def _write_config(
     run_dir: Path, c: Config, args: Mapping[str, Any], differences: Sequence[str],
     device: torch.device,
 ) -> None:  # fmt: skip
-    """``config.json`` as :func:`idsrl.train.records.write_config` writes it, with the config's
+    """``config.json`` as :func:`idsrl.training.records.write_config` writes it, with the config's
     ``algo`` set to :data:`SB3_ALGO` and an ``sb3`` entry: SB3's arguments, the versions and
     what differs from idsrl's sac."""
     sb3 = {

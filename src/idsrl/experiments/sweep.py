@@ -216,7 +216,7 @@ def run_state(config: Config, kept: Path | None = None) -> str:
     trained over; so is a run whose copy ``kept`` (its directory in ``--results``) is
     finished. An external reference run (``sb3-sac``) has no checkpoints: unfinished, it is
     new (it starts over)."""
-    from idsrl.train.checkpoint import list_checkpoints
+    from idsrl.training.checkpoint import list_checkpoints
 
     assert config.out is not None
     if kept is not None and _logged_step(kept) >= config.steps:
@@ -262,7 +262,7 @@ def run_one(
     keep = keep or {}
     if config.seeds is not None:
         from idsrl.agent import train_seeds
-        from idsrl.train.rundir import run_configs
+        from idsrl.training.rundir import run_configs
 
         per_seed = run_configs(config)
         states = {run_state(c) for c in per_seed}
@@ -308,7 +308,7 @@ def _pack(configs: list[Config], states: list[str], per_process: int) -> list[Co
     todo = [(c, s) for c, s in zip(configs, states, strict=True) if s != "done"]
     if per_process <= 1:
         return [c for c, _ in todo]
-    from idsrl.train.checkpoint import list_checkpoints
+    from idsrl.training.checkpoint import list_checkpoints
 
     cells: dict[tuple[Path, str], list[Config]] = {}
     for c, state in todo:

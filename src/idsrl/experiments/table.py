@@ -70,8 +70,8 @@ from idsrl.core.io import atomic_write_bytes
 from idsrl.envs.tasks import shipped_success_threshold
 from idsrl.errors import ConfigError
 from idsrl.experiments.plot import label_part, read_run
-from idsrl.train.evaluation import solved_step
-from idsrl.train.records import run_fields
+from idsrl.training.evaluation import solved_step
+from idsrl.training.records import run_fields
 
 #: The default reported steps are the multiples of this many environment steps.
 DEFAULT_EVERY = 50_000
@@ -107,7 +107,7 @@ class TableArgs:
     eval_dense_return_mean beside a sparse run's return)."""
     group_by: tuple[str, ...] = ("algo",)
     """config.json fields naming a row, e.g. 'algo ids_eta' (non-strings show as 'ids_eta=10'),
-    or what ran: 'algo precision_mode', 'algo cpu' (idsrl.train.records.RECORD_FIELDS)."""
+    or what ran: 'algo precision_mode', 'algo cpu' (idsrl.training.records.RECORD_FIELDS)."""
     auc: bool = True
     """Add an AUC column per task (--layout steps): each run's mean over training (trapezoid
     rule), averaged."""

@@ -47,7 +47,7 @@ import numpy as np
 from idsrl.core.io import current_umask, fsync_dir
 from idsrl.envs import SparseReward, make_env, resolve_threshold
 from idsrl.errors import ConfigError, EnvError
-from idsrl.train.evaluation import eval_start_seed, evaluate_policy
+from idsrl.training.evaluation import eval_start_seed, evaluate_policy
 
 if TYPE_CHECKING:
     from idsrl.agent import Agent
@@ -212,7 +212,7 @@ def record_video(
 
     The episodes are those of ``agent.evaluate(episodes, seed)``: the greedy policy, reset
     seeds ``seed, seed + 1, ...`` (default: the run's evaluation start states,
-    :func:`idsrl.train.evaluation.eval_start_seed`), on the agent's task (sparsified as it was
+    :func:`idsrl.training.evaluation.eval_start_seed`), on the agent's task (sparsified as it was
     trained) built with ``render_mode="rgb_array"``. Each episode contributes the frame after
     ``reset`` and one after every step; frames are ``height x width`` RGB (a MuJoCo env
     renders at that size, other envs' frames are resized).

@@ -19,7 +19,12 @@ from typing import Any
 
 from idsrl.algo.config import Config, from_json_dict, resolve
 from idsrl.errors import CheckpointError, ConfigError
-from idsrl.train.checkpoint import checkpoint_path, list_checkpoints, load_latest, read_checkpoint
+from idsrl.training.checkpoint import (
+    checkpoint_path,
+    list_checkpoints,
+    load_latest,
+    read_checkpoint,
+)
 
 #: What a run writes in its directory (``--overwrite`` deletes exactly these).
 RUN_FILES = ("checkpoints", "tb", "metrics.csv", "config.json", "nonfinite.json")

@@ -4,18 +4,18 @@ checkpoint.
 :class:`Trainer` trains S >= 1 runs in lockstep around one seed-batched learner
 (``EnsembleLearner(seeds=...)``). A lone run (``--seed k``) is S = 1 and writes in ``OUT/``;
 ``--seeds 0 1 2`` trains S runs, run ``k`` in ``OUT/seed<k>/``
-(:func:`idsrl.train.rundir.run_configs`). Every run has its own env, evaluation env, replay
+(:func:`idsrl.training.rundir.run_configs`). Every run has its own env, evaluation env, replay
 buffer, warm-up rng, episode, pink noise, metrics, non-finite guard and run directory, laid out
 and checkpointed as a lone run's, so each seed's numbers are its lone run's
 (tests/test_seeds.py); the network passes of acting, learning and evaluation are batched across
 the seeds.
 
 :meth:`Trainer.train` reads top-down. The other rooms hold the rest: the checkpointed state and
-its restore (:mod:`idsrl.train.runstate`), metrics.csv, TensorBoard and the progress bar
-(:mod:`idsrl.train.records`), the NaN/inf checks and the stop signals
-(:mod:`idsrl.train.guards`), the greedy evaluation and the metrics row
-(:mod:`idsrl.train.evaluation`), the device, threads and memory (:mod:`idsrl.train.resources`).
-The loop owns no file format and no formula.
+its restore (:mod:`idsrl.training.runstate`), metrics.csv, TensorBoard and the progress bar
+(:mod:`idsrl.training.records`), the NaN/inf checks and the stop signals
+(:mod:`idsrl.training.guards`), the greedy evaluation and the metrics row
+(:mod:`idsrl.training.evaluation`), the device, threads and memory
+(:mod:`idsrl.training.resources`). The loop owns no file format and no formula.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from idsrl.core.precision import announce_precision, precision_mode, resolve_mat
 from idsrl.core.seeding import seed_globals
 from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import NonFiniteError
-from idsrl.train.evaluation import (
+from idsrl.training.evaluation import (
     HostStats,
     dense_reward,
     eval_start_seed,
@@ -48,11 +48,11 @@ from idsrl.train.evaluation import (
     greedy_env_actions,
     metrics_row,
 )
-from idsrl.train.guards import NonFiniteGuard, StopSignals, interruption
-from idsrl.train.records import Records
-from idsrl.train.resources import check_memory, resolve_device, set_threads, warn_if_cpu_shared
-from idsrl.train.rundir import Loaded, common_checkpoints, run_configs
-from idsrl.train.runstate import EpisodeState, RunState
+from idsrl.training.guards import NonFiniteGuard, StopSignals, interruption
+from idsrl.training.records import Records
+from idsrl.training.resources import check_memory, resolve_device, set_threads, warn_if_cpu_shared
+from idsrl.training.rundir import Loaded, common_checkpoints, run_configs
+from idsrl.training.runstate import EpisodeState, RunState
 
 DRAIN_EVERY = 1000  # host sync of the learner's running sums, and the non-finite check
 
@@ -68,7 +68,7 @@ class Trainer:
         self, config: Config, *, resume: bool = False, loaded: list[Loaded] | None = None
     ) -> None:
         """``loaded``: on ``resume``, the checkpoint of every run already read
-        (:func:`idsrl.train.rundir.check_run_dirs`), so that a resume reads each only once."""
+        (:func:`idsrl.training.rundir.check_run_dirs`), so that a resume reads each only once."""
         config = resolve(config)
         self.device = resolve_device(config.device)
         # config.json and the checkpoints record the precision actually used, never "auto".

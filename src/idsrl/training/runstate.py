@@ -1,6 +1,6 @@
 """The run state: everything a checkpoint holds, how it is saved, and how it is restored.
 
-A checkpoint (see :mod:`idsrl.train.checkpoint` for the file format) is the dict of
+A checkpoint (see :mod:`idsrl.training.checkpoint` for the file format) is the dict of
 :meth:`RunState.state_dict`: the config, the step, the learner and the replay buffer (their
 own ``state_dict``), the warm-up actions' rng, the training episode in progress, the last
 observation, the training returns (as the env gives them, and dense), the metrics rows, the
@@ -29,9 +29,9 @@ from idsrl.core.buffer import ReplayBuffer
 from idsrl.core.noise import make_action_noise, noise_streams
 from idsrl.core.seeding import int_seed, numpy_generator
 from idsrl.errors import CheckpointError, ConfigError, EnvError
-from idsrl.train.checkpoint import load_latest, quarantine_newer, save_checkpoint
-from idsrl.train.evaluation import MEAN_STATS, HostStats
-from idsrl.train.records import METRIC_FIELDS
+from idsrl.training.checkpoint import load_latest, quarantine_newer, save_checkpoint
+from idsrl.training.evaluation import MEAN_STATS, HostStats
+from idsrl.training.records import METRIC_FIELDS
 
 
 @dataclass

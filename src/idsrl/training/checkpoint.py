@@ -28,11 +28,11 @@ from idsrl.core.io import atomic_write_bytes
 from idsrl.errors import CheckpointError
 
 #: Modules of the classes that checkpoints pickle (the training episode,
-#: :class:`idsrl.train.runstate.EpisodeState`), under the names of the code that wrote them:
+#: :class:`idsrl.training.runstate.EpisodeState`), under the names of the code that wrote them:
 #: before the package was laid out in layers (issue 26) they were top-level modules.
 MOVED_MODULES = {
-    "idsrl.runstate": "idsrl.train.runstate",
-    "idsrl.trainer": "idsrl.train.trainer",
+    "idsrl.runstate": "idsrl.training.runstate",
+    "idsrl.trainer": "idsrl.training.trainer",
 }
 
 

@@ -25,7 +25,7 @@ import torch
 
 from idsrl.core.io import atomic_write_bytes
 from idsrl.errors import NonFiniteError, TrainingInterrupted
-from idsrl.train.runstate import RunState
+from idsrl.training.runstate import RunState
 
 NONFINITE_REPORT = "nonfinite.json"
 #: The learner's running sums (``UpdateStats``) whose finiteness is counted per update.

@@ -28,7 +28,7 @@ from idsrl.core.io import atomic_write_bytes
 from idsrl.core.precision import hardware_record, precision_mode
 from idsrl.envs import env_record
 from idsrl.envs.tasks import success_threshold
-from idsrl.train.evaluation import solved_step
+from idsrl.training.evaluation import solved_step
 
 METRIC_FIELDS = [
     "step", "eval_return_mean", "eval_return_std", "eval_dense_return_mean",
@@ -220,7 +220,7 @@ class SummarySink(Sink):
     """``summary.json``, rewritten (atomically) at every row: the run's success threshold
     (``Config.success_threshold`` or the shipped one for its env, idsrl.envs.tasks), its
     ``solved_step`` (the first evaluation at or above it, null if none yet;
-    :func:`idsrl.train.evaluation.solved_step`), the last evaluation's step and return, and the
+    :func:`idsrl.training.evaluation.solved_step`), the last evaluation's step and return, and the
     number of rows. ``idsrl table`` computes the same from metrics.csv, so runs without this
     file (made before it existed) are counted too."""
 
