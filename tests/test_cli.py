@@ -163,7 +163,7 @@ def test_evaluate_video_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main(["evaluate", str(out), "--video", str(tmp_path / "a.avi")]) == 2
     assert "must end in .gif or .mp4" in capsys.readouterr().err
     from idsrl.errors import EnvError
-    from idsrl.experiments.video import select_gl_backend
+    from idsrl.experiments.gl import select_gl_backend
 
     try:
         select_gl_backend()

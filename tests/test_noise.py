@@ -152,7 +152,7 @@ def test_the_given_noise_is_the_policy_samples_noise() -> None:
     obs = torch.linspace(-1, 1, 4)
     eps = torch.tensor([0.3, -1.7])
     with torch.no_grad():
-        mean, log_std = learner.actor(learner._per_seed(obs.view(1, 1, 4), 1))
+        mean, log_std = learner.actor(learner.per_seed(obs.view(1, 1, 4), 1))
         expected = torch.tanh(mean + log_std.exp() * eps).view(2)
     assert torch.equal(acting.explore_action(learner, obs, noise=eps), expected)
     assert not torch.equal(acting.explore_action(learner, obs), expected)  # white: a draw
@@ -172,7 +172,7 @@ def test_every_candidate_samples_with_its_own_slice_of_the_given_noise(algo: str
     obs = torch.linspace(-1, 1, 4)
     eps = torch.as_tensor(np.random.default_rng(1).normal(size=n * k * 2), dtype=torch.float32)
     with torch.no_grad():
-        mean, log_std = learner.actor(learner._per_seed(obs.view(1, 1, 4), n))  # [N, 1, 2]
+        mean, log_std = learner.actor(learner.per_seed(obs.view(1, 1, 4), n))  # [N, 1, 2]
         cands = torch.tanh(mean + log_std.exp() * eps.view(n, k, 2)).reshape(n * k, 2)
     before = learner.generator.get_state()
     action = acting.explore_action(learner, obs, noise=eps)

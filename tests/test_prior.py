@@ -278,7 +278,7 @@ def test_each_seed_of_a_batched_learner_is_its_lone_run_with_the_prior(algo: str
         buffer = _buffer(config, seed)
         for _ in range(6):
             plain.update(buffer)
-        saved, lone = together.seed_state_dict(which), plain.state_dict()
+        saved, lone = together.state_dict(which), plain.state_dict()
         for part in ("actor", "critic", "target_critic"):
             for key, value in lone[part].items():
                 assert torch.equal(saved[part][key], value), f"seed {seed}: {part}.{key}"

@@ -160,7 +160,7 @@ def test_a_seed_in_the_batched_learner_is_its_lone_run(algo: str) -> None:
     buffer = _buffer(config, 3)
     for _ in range(6):
         plain.update(buffer)
-    mine = batched.seed_state_dict(0)
+    mine = batched.state_dict(0)
     theirs = plain.state_dict()
     for part in ("actor", "critic", "target_critic"):
         for key, value in theirs[part].items():
@@ -187,7 +187,7 @@ def test_a_seed_saves_as_a_single_run_and_resumes_exactly(algo: str) -> None:
     replay = SeedReplay([_buffer(config, s) for s in seeds])
     for _ in range(3):
         learner.update(replay)
-    saved = [learner.seed_state_dict(i) for i in range(2)]
+    saved = [learner.state_dict(i) for i in range(2)]
     # A seed's state is a single run's: a plain learner of that seed loads it.
     plain = EnsembleLearner(dataclasses.replace(config, seed=5), OBS, ACT, CPU)
     plain.load_state_dict(saved[1])
@@ -197,7 +197,7 @@ def test_a_seed_saves_as_a_single_run_and_resumes_exactly(algo: str) -> None:
     # A fresh batched learner given both states continues exactly as the original.
     resumed = EnsembleLearner(config, OBS, ACT, CPU, seeds=seeds)
     for i in (1, 0):
-        resumed.load_seed_state_dict(i, saved[i])
+        resumed.load_state_dict(saved[i], i)
     for _ in range(3):
         learner.update(replay)
     # The same first three updates again, to bring a replay to where it was at the save.

@@ -11,7 +11,8 @@ import pytest
 
 from idsrl.cli import main
 from idsrl.errors import ConfigError
-from idsrl.experiments.sweep import PRESETS, SweepArgs, expand, run_state
+from idsrl.experiments.sweep import PRESETS, SweepArgs, expand
+from idsrl.experiments.sweep_runs import run_state
 
 OVERRIDES = (
     '{"learning_starts": 40, "eval_every": 40, "eval_episodes": 1, "hidden_sizes": [8], '
@@ -212,7 +213,7 @@ def test_a_run_kept_as_metrics_only_counts_as_done(tmp_path: Path) -> None:
 
 
 def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path) -> None:
-    from idsrl.experiments.sweep import external_algo
+    from idsrl.experiments.sweep_runs import external_algo
 
     configs = expand(SweepArgs(out=tmp_path, preset="study"))
     names = [str(c.out.relative_to(tmp_path)) for c in configs if c.out is not None]

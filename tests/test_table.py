@@ -11,14 +11,9 @@ import pytest
 import tyro
 
 from idsrl.errors import ConfigError
-from idsrl.experiments.table import (
-    TableArgs,
-    build_table,
-    find_runs,
-    format_step,
-    run_table,
-    task_name,
-)
+from idsrl.experiments.table import TableArgs, build_table, run_table
+from idsrl.experiments.table_format import format_step
+from idsrl.experiments.table_runs import find_runs, task_name
 
 SPARSE = "Hopper-v5-sparse0.9"
 

@@ -1,5 +1,5 @@
-"""Videos of a trained agent (idsrl.experiments.video): GIF/MP4 writing and the OpenGL backend
-choice."""
+"""Videos of a trained agent (idsrl.experiments.video): GIF/MP4 writing, and the OpenGL backend
+choice (idsrl.experiments.gl)."""
 
 from __future__ import annotations
 
@@ -15,8 +15,10 @@ import pytest
 
 from idsrl import Agent, Config, train
 from idsrl.errors import ConfigError, EnvError
+from idsrl.experiments import gl as opengl
 from idsrl.experiments import video
-from idsrl.experiments.video import record_video, select_gl_backend
+from idsrl.experiments.gl import select_gl_backend
+from idsrl.experiments.video import record_video
 
 iio = pytest.importorskip("imageio.v3", reason="imageio is not installed (idsrl[video])")
 
@@ -43,8 +45,8 @@ def gl() -> Iterator[str]:
         backend = select_gl_backend()
     except (EnvError, ConfigError) as exc:
         pytest.skip(f"no OpenGL backend for MuJoCo rendering: {exc}")
-    if before is not None and backend in video.GL_BACKENDS:  # preset: check it renders
-        reason = video._probe(backend)
+    if before is not None and backend in opengl.GL_BACKENDS:  # preset: check it renders
+        reason = opengl._probe(backend)
         if reason is not None:
             pytest.skip(f"MUJOCO_GL={backend} does not work here: {reason}")
     yield backend
@@ -205,12 +207,12 @@ def unset_gl(monkeypatch) -> pytest.MonkeyPatch:
 @pytest.fixture
 def no_gl_env(unset_gl) -> pytest.MonkeyPatch:
     """``unset_gl``, and a process whose PyOpenGL has not chosen a platform yet."""
-    unset_gl.setattr(video, "_pyopengl_platform", lambda: None)
+    unset_gl.setattr(opengl, "_pyopengl_platform", lambda: None)
     return unset_gl
 
 
 def test_a_set_mujoco_gl_is_respected(no_gl_env) -> None:
-    no_gl_env.setattr(video, "_probe", lambda backend: pytest.fail("probed"))
+    no_gl_env.setattr(opengl, "_probe", lambda backend: pytest.fail("probed"))
     no_gl_env.setenv("MUJOCO_GL", "osmesa")
     assert select_gl_backend() == "osmesa"
     no_gl_env.setenv("MUJOCO_GL", "EGL")  # mujoco accepts it, Gymnasium's renderer does not
@@ -225,7 +227,7 @@ def test_backends_are_probed_in_order(no_gl_env) -> None:
         probed.append(backend)
         return "libEGL.so.1: cannot open shared object file" if backend == "egl" else None
 
-    no_gl_env.setattr(video, "_probe", probe)
+    no_gl_env.setattr(opengl, "_probe", probe)
     assert select_gl_backend() == "osmesa"
     assert probed == ["egl", "osmesa"]
     assert os.environ["MUJOCO_GL"] == "osmesa"
@@ -233,7 +235,7 @@ def test_backends_are_probed_in_order(no_gl_env) -> None:
 
 
 def test_no_working_backend_is_one_clear_line(no_gl_env) -> None:
-    no_gl_env.setattr(video, "_probe", lambda backend: f"no {backend} here")
+    no_gl_env.setattr(opengl, "_probe", lambda backend: f"no {backend} here")
     with pytest.raises(EnvError) as caught:
         select_gl_backend()
     message = str(caught.value)
@@ -244,9 +246,9 @@ def test_no_working_backend_is_one_clear_line(no_gl_env) -> None:
 
 
 def test_pyopengl_platform_of_the_process_limits_the_choice(no_gl_env) -> None:
-    no_gl_env.setattr(video, "_pyopengl_platform", lambda: "egl")
+    no_gl_env.setattr(opengl, "_pyopengl_platform", lambda: "egl")
     probed = []
-    no_gl_env.setattr(video, "_probe", lambda backend: probed.append(backend) or "fails")
+    no_gl_env.setattr(opengl, "_probe", lambda backend: probed.append(backend) or "fails")
     with pytest.raises(EnvError, match="osmesa: PyOpenGL in this process is set up for the egl"):
         select_gl_backend()
     assert probed == ["egl"]  # osmesa could not load in this process: not probed
@@ -258,16 +260,16 @@ def test_pyopengl_platform_of_the_process_limits_the_choice(no_gl_env) -> None:
 def test_pyopengl_4s_linux_platform_serves_egl_not_osmesa(no_gl_env) -> None:
     # PyOpenGL >= 4 names one platform "linux" for EGL and GLX contexts: after an EGL render
     # in this process EGL is still chosen (and probed), OSMesa is not.
-    no_gl_env.setattr(video, "_pyopengl_platform", lambda: "linux")
+    no_gl_env.setattr(opengl, "_pyopengl_platform", lambda: "linux")
     probed = []
-    no_gl_env.setattr(video, "_probe", lambda backend: probed.append(backend) or None)
+    no_gl_env.setattr(opengl, "_probe", lambda backend: probed.append(backend) or None)
     assert select_gl_backend() == "egl" and probed == ["egl"]
     assert select_gl_backend() == "egl"  # set now: respected without a probe
     no_gl_env.setenv("MUJOCO_GL", "osmesa")
     with pytest.raises(EnvError, match=r"linux platform.*fresh process with MUJOCO_GL=egl,"):
         select_gl_backend()
     no_gl_env.delenv("MUJOCO_GL")
-    no_gl_env.setattr(video, "_probe", lambda backend: probed.append(backend) or "no EGL here")
+    no_gl_env.setattr(opengl, "_probe", lambda backend: probed.append(backend) or "no EGL here")
     with pytest.raises(EnvError, match="MUJOCO_GL=osmesa: PyOpenGL in this process is set up"):
         select_gl_backend()
     assert probed == ["egl", "egl"]
@@ -278,7 +280,7 @@ def test_real_probe_finds_a_backend(unset_gl) -> None:
         backend = select_gl_backend()
     except EnvError as exc:
         pytest.skip(f"no OpenGL backend for MuJoCo rendering: {exc}")
-    assert backend in video.GL_BACKENDS and os.environ["MUJOCO_GL"] == backend
+    assert backend in opengl.GL_BACKENDS and os.environ["MUJOCO_GL"] == backend
 
 
 def test_the_camera_follows_the_tracked_body(gl) -> None:

@@ -41,7 +41,7 @@ def _candidates(
     noise of this step) and no generator drawing: ``[S, A]``, every member of seed ``i``
     samples with ``given[i]``; ``[S, N*k*A]``, candidate ``j`` (member-major) of seed ``i``
     with ``given[i, j*A:(j+1)*A]``."""
-    mean, log_std = learner.actor(learner._per_seed(obs, learner.n))  # [S*N, 1, A]
+    mean, log_std = learner.actor(learner.per_seed(obs, learner.n))  # [S*N, 1, A]
     if given is None:
         noise = torch.cat([
             torch.randn((learner.n, k, learner.act_dim), generator=g, device=learner.device)
@@ -65,7 +65,7 @@ def _critic_values(learner: EnsembleLearner, obs: Tensor, actions: Tensor) -> Te
     seeds, k, _ = actions.shape
     e = learner.num_critics
     acts = actions.unsqueeze(1).expand(-1, e, -1, -1).reshape(seeds * e, k, -1)
-    q = learner.critic(learner._per_seed(obs.expand(-1, k, -1), e), acts)
+    q = learner.critic(learner.per_seed(obs.expand(-1, k, -1), e), acts)
     return q.view(seeds, e, k)
 
 
@@ -208,7 +208,7 @@ def greedy_actions(learner: EnsembleLearner, obs: Tensor) -> Tensor:
     """:func:`greedy_action` for every seed at once: ``[S, obs_dim]`` -> ``[S, A]``."""
     seeds = obs.shape[0]
     obs = obs.unsqueeze(1)
-    mean, _ = learner.actor(learner._per_seed(obs, learner.n))
+    mean, _ = learner.actor(learner.per_seed(obs, learner.n))
     actions = torch.tanh(mean[:, 0]).view(seeds, learner.n, -1)  # [S, N, A]
     if learner.config.eval_action == "mean_action" or learner.n == 1:
         return torch.stack([actions[i].mean(0) for i in range(seeds)])

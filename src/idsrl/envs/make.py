@@ -158,6 +158,31 @@ def resolve_threshold(
     return float(entry["threshold"])
 
 
+def _gym_make(
+    env_id: str,
+    kwargs: dict[str, Any],
+    render_mode: str | None,
+    given: dict[str, Any] | None,
+) -> gym.Env[Any, Any]:
+    """``gymnasium.make(env_id, **kwargs)`` (the id registered first; dm_control envs seeded
+    as Gymnasium's), its errors as one-line :class:`EnvError` s; ``given``: the caller's
+    env_kwargs, for the message."""
+    name = _ensure_registered(env_id)
+    if render_mode is not None:  # some envs' constructors take no render_mode at all
+        kwargs["render_mode"] = render_mode
+    try:
+        env: gym.Env[Any, Any] = gym.make(env_id, **kwargs)
+    except gym.error.DependencyNotInstalled as exc:
+        raise EnvError(f"{env_id} needs a dependency that is not installed: {exc}") from exc
+    except TypeError as exc:
+        raise EnvError(f"cannot build {env_id} with env_kwargs={given or {}}: {exc}") from exc
+    if name.startswith(DMC_NAMESPACE + "/"):
+        from idsrl.envs.dmc import use_gymnasium_seeding  # imports shimmy: only here
+
+        use_gymnasium_seeding(env)
+    return env
+
+
 def make_env(
     env_id: str,
     *,
@@ -199,19 +224,7 @@ def make_env(
     tau = resolve_threshold(
         env_id, sparsity=sparsity, sparse_threshold=sparse_threshold, env_kwargs=kwargs
     )
-    name = _ensure_registered(env_id)
-    if render_mode is not None:  # some envs' constructors take no render_mode at all
-        kwargs["render_mode"] = render_mode
-    try:
-        env: gym.Env[Any, Any] = gym.make(env_id, **kwargs)
-    except gym.error.DependencyNotInstalled as exc:
-        raise EnvError(f"{env_id} needs a dependency that is not installed: {exc}") from exc
-    except TypeError as exc:
-        raise EnvError(f"cannot build {env_id} with env_kwargs={env_kwargs or {}}: {exc}") from exc
-    if name.startswith(DMC_NAMESPACE + "/"):
-        from idsrl.envs.dmc import use_gymnasium_seeding  # imports shimmy: only here
-
-        use_gymnasium_seeding(env)
+    env = _gym_make(env_id, kwargs, render_mode, env_kwargs)
     try:
         _check_action_space(env_id, env.action_space)
         env = _box_observations(env_id, env)

@@ -52,26 +52,10 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def run_bench(args: BenchArgs) -> dict[str, Any]:
     """Benchmark every algorithm of ``args``; prints the table, writes JSON, returns it."""
-    for name in ("steps", "rounds"):
-        if getattr(args, name) < 1:
-            raise ConfigError(f"bench --{name} must be at least 1, got {getattr(args, name)}")
-    if args.seeds < 1:
-        raise ConfigError(f"bench --seeds must be at least 1, got {args.seeds}")
-    for name in ("fill", "warmup", "threads"):
-        if getattr(args, name) < 0:
-            raise ConfigError(f"bench --{name} must be >= 0, got {getattr(args, name)}")
+    _check_args(args)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    paired = args.sb3 and "sac" in args.algos and bench_sb3.sb3_available()
-    rows: list[dict[str, Any]] = []
-    peer: dict[str, Any] | None = None
-    for algo in args.algos:
-        sb3 = bench_sb3.SB3Timer(args) if algo == "sac" and paired else None
-        algo_rows, algo_peer = bench_rounds(args, algo, sb3)
-        rows += algo_rows
-        peer = algo_peer or peer
-    if args.sb3 and not paired:
-        peer = bench_sb3.bench_sb3(args)
+    rows, peer = _time_algos(args)
     several = len(matmul_dtypes(args)) > 1
     settings = {k: v for k, v in dataclasses.asdict(args).items() if k != "json"}
     settings.update(algos=list(args.algos), hidden_sizes=list(args.hidden_sizes),
@@ -87,6 +71,47 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
         "sb3_sac": peer,
     }
     print(format_table(rows + ([peer] if peer is not None else [])))
+    _print_ratios(args, rows, peer)
+    if args.seeds > 1:
+        result["seeds"] = _bench_seed_counts(args)
+    if args.json is not None:
+        atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
+    return result
+
+
+def _check_args(args: BenchArgs) -> None:
+    """A ConfigError for a count of ``args`` out of range."""
+    for name in ("steps", "rounds"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"bench --{name} must be at least 1, got {getattr(args, name)}")
+    if args.seeds < 1:
+        raise ConfigError(f"bench --seeds must be at least 1, got {args.seeds}")
+    for name in ("fill", "warmup", "threads"):
+        if getattr(args, name) < 0:
+            raise ConfigError(f"bench --{name} must be >= 0, got {getattr(args, name)}")
+
+
+def _time_algos(args: BenchArgs) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """The rows of every algorithm of ``args``, and Stable-Baselines3 SAC's row (paired with
+    idsrl's sac when both run, else timed alone; None without ``args.sb3``)."""
+    paired = args.sb3 and "sac" in args.algos and bench_sb3.sb3_available()
+    rows: list[dict[str, Any]] = []
+    peer: dict[str, Any] | None = None
+    for algo in args.algos:
+        sb3 = bench_sb3.SB3Timer(args) if algo == "sac" and paired else None
+        algo_rows, algo_peer = bench_rounds(args, algo, sb3)
+        rows += algo_rows
+        peer = algo_peer or peer
+    if args.sb3 and not paired:
+        peer = bench_sb3.bench_sb3(args)
+    return rows, peer
+
+
+def _print_ratios(
+    args: BenchArgs, rows: Sequence[dict[str, Any]], peer: dict[str, Any] | None
+) -> None:
+    """Print each precision's steps/s ratio to the first (and the ceiling free matmuls would
+    reach), and idsrl sac's ratio to Stable-Baselines3 SAC."""
     for r in rows:
         if "ratio_to_first" in r:
             q = r["round_ratios"]
@@ -112,29 +137,30 @@ def run_bench(args: BenchArgs) -> dict[str, Any]:
             f"(median of {len(q)} alternating rounds of {args.steps} steps; "
             f"min {min(q):.2f}, max {max(q):.2f}; idsrl in {rows_dtype(rows, 'sac')})"
         )
-    if args.seeds > 1:
-        seed_rows: list[dict[str, Any]] = []
-        result["seeds"] = seed_rows
-        for algo in args.algos:
-            for dtype in matmul_dtypes(args):
-                r = bench_seeds(args, algo, dtype)
-                seed_rows.append(r)
-                q = r["round_ratios"]
-                print(
-                    f"{algo} {r['matmul_dtype']}: {args.seeds} seeds in one process "
-                    f"{r['batched_steps_per_s']:.1f} env-steps/s in all, {args.seeds} lone runs "
-                    f"{r['lone_steps_per_s']:.1f}: {r['ratio']:.2f}x (median of {len(q)} "
-                    f"alternating rounds; min {min(q):.2f}, max {max(q):.2f})"
-                )
-                print(
-                    f"  per step: a lone run {r['lone_step_s'] * 1e3:.1f} ms, the batched "
-                    f"process {r['batched_step_s'] * 1e3:.1f} ms: {r['shared_s'] * 1e3:.1f} ms "
-                    f"shared + {r['per_seed_s'] * 1e3:.1f} ms per seed, so no number of seeds "
-                    f"in one process exceeds {r['ratio_ceiling']:.2f}x"
-                )
-    if args.json is not None:
-        atomic_write_bytes(Path(args.json), json.dumps(result, indent=2).encode())
-    return result
+
+
+def _bench_seed_counts(args: BenchArgs) -> list[dict[str, Any]]:
+    """Time ``args.seeds`` seeds in one process against as many lone runs, for every
+    algorithm and precision; prints each and returns their rows."""
+    seed_rows: list[dict[str, Any]] = []
+    for algo in args.algos:
+        for dtype in matmul_dtypes(args):
+            r = bench_seeds(args, algo, dtype)
+            seed_rows.append(r)
+            q = r["round_ratios"]
+            print(
+                f"{algo} {r['matmul_dtype']}: {args.seeds} seeds in one process "
+                f"{r['batched_steps_per_s']:.1f} env-steps/s in all, {args.seeds} lone runs "
+                f"{r['lone_steps_per_s']:.1f}: {r['ratio']:.2f}x (median of {len(q)} "
+                f"alternating rounds; min {min(q):.2f}, max {max(q):.2f})"
+            )
+            print(
+                f"  per step: a lone run {r['lone_step_s'] * 1e3:.1f} ms, the batched "
+                f"process {r['batched_step_s'] * 1e3:.1f} ms: {r['shared_s'] * 1e3:.1f} ms "
+                f"shared + {r['per_seed_s'] * 1e3:.1f} ms per seed, so no number of seeds "
+                f"in one process exceeds {r['ratio_ceiling']:.2f}x"
+            )
+    return seed_rows
 
 
 def rows_dtype(rows: Sequence[dict[str, Any]], algo: str) -> str:

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
 import json
 import math
 import time
@@ -59,12 +58,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from idsrl.algo.config import ALGO_PRESETS, Config, resolve, to_json_dict
+from idsrl.algo.config import Config, to_json_dict
 from idsrl.core.io import atomic_write_bytes, run_lock
 from idsrl.core.precision import hardware_record
 from idsrl.envs import build_env, env_record
 from idsrl.envs.make import package_version
 from idsrl.errors import ConfigError
+from idsrl.experiments.sb3_settings import checked_config, sac_args, sac_differences
 from idsrl.training.evaluation import (
     HostStats,
     dense_reward,
@@ -85,14 +85,6 @@ SB3_ALGO = "sb3-sac"
 
 SB3_MISSING = "the SB3 reference needs stable-baselines3: pip install 'idsrl[bench]'"
 
-#: SB3 seeds NumPy's global generator with the run seed, which takes only 32 bits.
-_MAX_SB3_SEED = 2**32
-
-#: Preset fields whose sac value is the only one SB3's SAC implements (critics_per_member
-#: is SB3's n_critics; target_subset must then be all of them, checked apart).
-_FIXED = {k: v for k, v in ALGO_PRESETS["sac"].items()
-          if k not in ("critics_per_member", "target_subset")}  # fmt: skip
-
 
 def train_sb3_sac(config: Config, *, overwrite: bool = False) -> list[dict[str, float]]:
     """Train Stable-Baselines3's SAC on ``config``'s task with its ``sac`` settings; return one
@@ -109,11 +101,11 @@ def train_sb3_sac(config: Config, *, overwrite: bool = False) -> list[dict[str, 
             SB3's SAC cannot match, or a run directory that cannot be used.
     """
     _import_sb3()
-    c = _checked(config)
+    c = checked_config(config)
     device = resolve_device(c.device)
     set_threads(c)
     warn_if_cpu_shared(c, device)
-    differences = _differences(c)
+    differences = sac_differences(c)
     if c.critic_lr != c.actor_lr or c.alpha_lr != c.actor_lr:
         warnings.warn(differences[0], UserWarning, stacklevel=2)
     run_dir = None if c.out is None else Path(c.out)
@@ -131,7 +123,7 @@ def train_sb3_sac(config: Config, *, overwrite: bool = False) -> list[dict[str, 
         stack.callback(env.close)
         stack.callback(eval_env.close)
         tracker = _Tracker(c.learning_starts)
-        args = _sac_args(c, device)
+        args = sac_args(c, device)
         model = _stats_sac(env, tracker, args)
         sink = None
         if run_dir is not None:
@@ -152,71 +144,6 @@ def _import_sb3() -> None:
         import stable_baselines3  # noqa: F401
     except ImportError:
         raise ConfigError(SB3_MISSING) from None
-
-
-def _checked(config: Config) -> Config:
-    """The resolved config, or a ConfigError naming what SB3's SAC cannot match."""
-    if config.algo != "sac":
-        raise ConfigError(
-            f"the SB3 reference matches idsrl's sac preset only; got algo {config.algo!r} "
-            "(use algo='sac')"
-        )
-    c = resolve(config)
-    if c.seeds is not None:
-        raise ConfigError("the SB3 reference trains one seed per run: give seed, not seeds")
-    if c.seed >= _MAX_SB3_SEED:
-        raise ConfigError(f"the SB3 reference needs seed < 2**32 (SB3 seeds NumPy's global "
-                          f"generator with it), got {c.seed}")  # fmt: skip
-    for name, value in _FIXED.items():
-        if getattr(c, name) != value:
-            raise ConfigError(f"the SB3 reference cannot match {name}={getattr(c, name)!r}: "
-                              f"SB3's SAC has only idsrl's sac value {value!r}")  # fmt: skip
-    if c.target_subset != c.critics_per_member:
-        raise ConfigError(
-            f"the SB3 reference cannot match target_subset={c.target_subset} with "
-            f"critics_per_member={c.critics_per_member}: SB3's SAC takes the target's min over "
-            "all its critics"
-        )
-    # SB3 computes in float32: the record says so rather than 'auto'.
-    return dataclasses.replace(c, matmul_dtype="float32")
-
-
-def _sac_args(c: Config, device: torch.device) -> dict[str, Any]:
-    """The keyword arguments of SB3's SAC that match ``c`` (all but the env)."""
-    return dict(
-        policy="MlpPolicy", learning_rate=c.actor_lr, buffer_size=c.buffer_size,
-        learning_starts=c.learning_starts, batch_size=c.batch_size, tau=c.tau, gamma=c.gamma,
-        train_freq=1, gradient_steps=1, target_update_interval=1,
-        ent_coef=f"auto_{c.init_alpha!r}",
-        target_entropy="auto" if c.target_entropy is None else float(c.target_entropy),
-        policy_kwargs={"net_arch": list(c.hidden_sizes), "n_critics": c.critics_per_member},
-        seed=c.seed, device=device, verbose=0,
-    )  # fmt: skip
-
-
-def _differences(c: Config) -> list[str]:
-    """Where this run's SB3 SAC differs from idsrl's sac on the same config (first: the
-    learning rates)."""
-    lr = (f"SB3 uses one learning rate, actor_lr={c.actor_lr!r}, for the actor, the critics and "
-          "the temperature")  # fmt: skip
-    if c.critic_lr != c.actor_lr or c.alpha_lr != c.actor_lr:
-        lr += f"; critic_lr={c.critic_lr!r} and alpha_lr={c.alpha_lr!r} are not used"
-    return [
-        lr,
-        "SB3's first gradient step follows env step learning_starts + 1, idsrl's env step "
-        "learning_starts: one update fewer",
-        "SB3's critic loss is 0.5 * the sum of the critics' MSEs, idsrl's the sum (the same "
-        "Adam step but for eps); the critic_loss column is doubled to idsrl's scale",
-        "SB3's squashed log-prob adds 1e-6 inside the log of the tanh Jacobian",
-        "SB3 steps the temperature before the critic, idsrl after the actor (both with the "
-        "temperature from before the step)",
-        "the random draws (initial weights, replay minibatches, exploration noise) differ",
-        "SB3 computes in float32 (matmul_dtype), without torch.compile (compile); no "
-        "TensorBoard events (tensorboard) and no checkpoints (checkpoint_every): an "
-        "interrupted run starts over",
-        "alpha is the temperature at the row; target_var, q_mean, q_std and the policy "
-        "diagnostics are not computed (NaN)",
-    ]
 
 
 def _check_run_dir(run_dir: Path, overwrite: bool) -> None:

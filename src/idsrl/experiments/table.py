@@ -56,27 +56,31 @@ parts the footnotes, which Markdown would otherwise join into one paragraph::
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import tyro
 
 from idsrl.core.io import atomic_write_bytes
-from idsrl.envs.tasks import shipped_success_threshold
 from idsrl.errors import ConfigError
-from idsrl.experiments.plot import label_part, read_run
-from idsrl.training.evaluation import solved_step
-from idsrl.training.records import run_fields
+from idsrl.experiments.table_format import (
+    MISSING,
+    count_cell,
+    curve_auc,
+    escape,
+    final_cell,
+    format_number,
+    format_step,
+)
+from idsrl.experiments.table_runs import TableRun, find_runs, read_table_run, seed_key
 
 #: The default reported steps are the multiples of this many environment steps.
 DEFAULT_EVERY = 50_000
 
-MISSING = "—"
 
 #: The footnote every table with a ± carries (the one spread convention of the project).
 SPREAD_NOTE = (
@@ -121,183 +125,7 @@ class TableArgs:
     """Also write the Markdown to this file (atomically)."""
 
 
-@dataclass
-class _Run:
-    """One run directory, read: its row key and label, task, and metric per step."""
-
-    path: Path
-    key: tuple[object, ...]
-    label: str
-    task: str
-    title: str
-    sparse: bool
-    seed: str
-    curve: dict[int, float]
-    also: dict[int, float] = field(default_factory=dict)
-    threshold: float | None = None
-    """The run's success threshold (None: the task has none)."""
-    solved: int | None = None
-    """The first evaluation step at or above the threshold (None: never)."""
-
-
-def task_name(config: dict[str, object]) -> str:
-    """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-tau<threshold>``."""
-    env = str(config["env"])
-    sparsity = config.get("sparsity")
-    if isinstance(sparsity, (int, float)) and sparsity:
-        return f"{env}-sparse{sparsity:g}"
-    threshold = config.get("sparse_threshold")
-    if isinstance(threshold, (int, float)):
-        return f"{env}-tau{threshold:.4g}"
-    if threshold is not None:
-        return f"{env}-tau{threshold}"
-    return env
-
-
-def task_title(config: dict[str, object]) -> str:
-    """A task as a column of ``--layout final`` names it: ``dense Hopper-v5``, ``sparse
-    Hopper-v5 (0.9)``, ``sparse Hopper-v5 (tau 2.096)``."""
-    env = str(config["env"])
-    sparsity = config.get("sparsity")
-    if isinstance(sparsity, (int, float)) and sparsity:
-        return f"sparse {env} ({sparsity:g})"
-    threshold = config.get("sparse_threshold")
-    if isinstance(threshold, (int, float)):
-        return f"sparse {env} (tau {threshold:.4g})"
-    return f"dense {env}"
-
-
-def format_step(step: int) -> str:
-    """A step as a column header: 50K, 100K, 1.5M; the plain integer when not a multiple of
-    1000."""
-    if step == 0 or step % 1000:
-        return str(step)
-    if step >= 1_000_000 and step % 10_000 == 0:
-        return f"{step / 1_000_000:.2f}".rstrip("0").rstrip(".") + "M"
-    return f"{step // 1000}K"
-
-
-def sample_std(values: list[float]) -> float:
-    """The sample standard deviation (ddof = 1) of two or more values: the project's one
-    spread convention."""
-    if len(values) < 2:
-        raise ValueError("the sample std needs at least two values")
-    return float(np.std(np.asarray(values, dtype=float), ddof=1))
-
-
-def format_number(value: float, digits: int) -> str:
-    """``value`` rounded to ``digits`` decimals, without a ``-0``."""
-    rounded = round(float(value), digits) + 0.0  # + 0.0: no "-0.0"
-    return f"{rounded:.{max(digits, 0)}f}"
-
-
-def mean_std(values: list[float], digits: int) -> str:
-    """``mean ± std`` (sample std, ddof = 1) of two or more values, or the one value."""
-    mean = format_number(float(np.mean(values)), digits)
-    if len(values) == 1:
-        return mean
-    return f"{mean} ± {format_number(sample_std(values), digits)}"
-
-
-def curve_auc(steps: np.ndarray, values: np.ndarray) -> float:
-    """Trapezoid-rule mean of a curve over ``[steps[0], steps[-1]]`` (its integral divided
-    by the span); a curve of one point has that point's value."""
-    if len(steps) == 1:
-        return float(values[0])
-    area = float(np.sum((values[1:] + values[:-1]) / 2 * np.diff(steps)))
-    return area / float(steps[-1] - steps[0])
-
-
-def find_runs(paths: list[Path]) -> list[Path]:
-    """The run directories of ``paths``: each path that is a run (metrics.csv and config.json)
-    or, for any other directory, every run directory below it; in order, without repeats."""
-    if not paths:
-        raise ConfigError("give at least one run directory")
-    found: list[Path] = []
-    seen: set[Path] = set()
-    for path in paths:
-        path = Path(path)
-        if not path.exists():
-            raise ConfigError(f"{path} does not exist")
-        if _is_run(path):
-            members = [path]
-        elif path.is_dir():
-            members = sorted(m.parent for m in path.rglob("metrics.csv") if _is_run(m.parent))
-        else:
-            members = []
-        if not members:
-            raise ConfigError(f"no run directories (metrics.csv and config.json) in {path}")
-        for member in members:
-            if member.resolve() not in seen:
-                seen.add(member.resolve())
-                found.append(member)
-    return found
-
-
-def _has_column(path: Path, column: str) -> bool:
-    with open(path / "metrics.csv") as handle:
-        return column in handle.readline().strip().split(",")
-
-
-def _is_run(path: Path) -> bool:
-    return (path / "metrics.csv").is_file() and (path / "config.json").is_file()
-
-
-def _curve(path: Path, metric: str, group_by: tuple[str, ...]) -> dict[int, float]:
-    try:
-        _, _, steps, values = read_run(path, metric, group_by)
-    except ConfigError:
-        raise
-    except (ValueError, KeyError) as exc:
-        raise ConfigError(f"cannot read {metric!r} from {path / 'metrics.csv'} ({exc})") from None
-    return {int(s): float(v) for s, v in zip(steps, values, strict=True) if math.isfinite(v)}
-
-
-def _read(path: Path, metric: str, group_by: tuple[str, ...], also: str | None = None) -> _Run:
-    try:
-        record = json.loads((path / "config.json").read_text())
-        config = run_fields(record)
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ConfigError(f"{path / 'config.json'} is not an idsrl run config ({exc})") from None
-    if not isinstance(config, dict) or "env" not in config:
-        raise ConfigError(f"{path / 'config.json'} is not an idsrl run config (no env)")
-    unknown = [k for k in group_by if k not in config]
-    if unknown:
-        raise ConfigError(f"unknown group_by field {unknown[0]!r}: not in {path / 'config.json'}")
-    curve = _curve(path, metric, group_by)
-    task = task_name(config)
-    key = tuple(_sort_key(config[k]) for k in group_by)
-    label = " ".join(label_part(k, config[k]) for k in group_by)
-    seed = str(config.get("seed", path.name))
-    extra = _curve(path, also, group_by) if also is not None else {}
-    threshold = run_success_threshold(record)
-    returns = curve if metric == "eval_return_mean" else _curve(path, "eval_return_mean", ())
-    dense = (
-        _curve(path, "eval_dense_return_mean", ())
-        if _has_column(path, "eval_dense_return_mean")
-        else {}
-    )
-    rows = [{"step": float(s), "eval_return_mean": v,
-             "eval_dense_return_mean": dense.get(s, math.nan)}
-            for s, v in sorted(returns.items())]  # fmt: skip
-    return _Run(path, key, label, task, task_title(config), task != config["env"], seed, curve,
-                extra, threshold, solved_step(rows, threshold))  # fmt: skip
-
-
-def run_success_threshold(record: dict[str, Any]) -> float | None:
-    """A run's success threshold from its config.json record: the one it recorded (its env
-    record's ``success_threshold``), else its config's, else the shipped one for its env
-    (:mod:`idsrl.envs.tasks`; runs made before thresholds were recorded)."""
-    env = record.get("env") or {}
-    if isinstance(env, dict) and env.get("success_threshold") is not None:
-        return float(env["success_threshold"])
-    config = record["config"]
-    if config.get("success_threshold") is not None:
-        return float(config["success_threshold"])
-    return shipped_success_threshold(str(config["env"]))
-
-
-def _solved_cell(members: list[_Run]) -> str:
+def _solved_cell(members: list[TableRun]) -> str:
     """'k/n solved, median S' over the runs of a cell: S is the median first solved step,
     an unsolved run counting as never (so '> last' when fewer than half solved)."""
     if not members:
@@ -314,36 +142,7 @@ def _solved_cell(members: list[_Run]) -> str:
     return f"{k}/{n}, median {format_step(int(middle))}"
 
 
-def _sort_key(value: object) -> object:
-    # Rows sort numbers by value (ids_eta=2 before ids_eta=10), then anything else by text.
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return (0, float(value), "")
-    return (1, 0.0, str(value))
-
-
-def _seed_key(seed: str) -> tuple[int, float, str]:
-    try:
-        return (0, float(seed), seed)
-    except ValueError:
-        return (1, 0.0, seed)
-
-
-def _cell(values: list[float], digits: int = 1) -> str:
-    if not values:
-        return MISSING
-    return f"{mean_std(values, digits)} (n={len(values)})"
-
-
-def _final_cell(values: list[float], digits: int) -> str:
-    if not values:
-        return MISSING
-    if len(values) == 1:
-        return f"{format_number(values[0], digits)} (n=1)"
-    each = ", ".join(format_number(v, digits) for v in values)
-    return f"{mean_std(values, digits)} ({each})"
-
-
-def _task_steps(groups: dict[str, list[_Run]]) -> list[int]:
+def _task_steps(groups: dict[str, list[TableRun]]) -> list[int]:
     """Default steps of one task: logged multiples of DEFAULT_EVERY, each group's last common
     step."""
     chosen: set[int] = set()
@@ -371,7 +170,7 @@ def build_table(args: TableArgs) -> str:
     if args.steps and args.layout == "final":
         raise ConfigError("--layout final reports each run's last evaluation: drop --steps")
     group_by = tuple(args.group_by)
-    runs = [_read(p, args.metric, group_by, args.also) for p in find_runs(list(args.runs))]
+    runs = [read_table_run(p, args.metric, group_by, args.also) for p in find_runs(list(args.runs))]
     requested = sorted(set(args.steps))
     for step in requested:
         if not any(step in run.curve for run in runs):
@@ -400,7 +199,7 @@ def build_table(args: TableArgs) -> str:
     return "\n".join(table) + "\n\n" + "\n\n".join(notes) + "\n"
 
 
-def _tasks(runs: list[_Run]) -> list[str]:
+def _tasks(runs: list[TableRun]) -> list[str]:
     sparse = {run.task: run.sparse for run in runs}
     return sorted(sparse, key=lambda task: (sparse[task], task))
 
@@ -411,14 +210,14 @@ _Layout = tuple[list[str], int, list[list[str]], list[str]]
 
 
 def _group_layout(
-    args: TableArgs, runs: list[_Run], requested: list[int], renames: dict[str, str]
+    args: TableArgs, runs: list[TableRun], requested: list[int], renames: dict[str, str]
 ) -> _Layout:
     """Rows per group: ``steps`` (mean ± std (n) per step, AUC) or ``final``."""
     labels: dict[str, tuple[object, ...]] = {}
     for run in runs:
         labels.setdefault(run.label, run.key)
     rows = sorted(labels, key=lambda label: (labels[label], label))
-    by_task: dict[str, dict[str, list[_Run]]] = defaultdict(lambda: defaultdict(list))
+    by_task: dict[str, dict[str, list[TableRun]]] = defaultdict(lambda: defaultdict(list))
     titles: dict[str, str] = {}
     for run in runs:
         by_task[run.task][run.label].append(run)
@@ -426,64 +225,108 @@ def _group_layout(
     tasks = _tasks(runs)
 
     header = [" ".join(args.group_by) or "group"]
-    columns: list[list[str]] = [[_escape(renames.get(label, label))] for label in rows]
-    uneven: list[str] = []
-    final_steps: set[int] = set()
-    thresholds: set[str] = set()
-    for task in tasks:
-        groups = by_task[task]
-        name = renames.get(task, task)
-        if args.layout == "final":
-            header.append(_escape(renames.get(titles[task], titles[task])))
-            for row, label in zip(columns, rows, strict=True):
-                members = sorted(groups.get(label, []), key=lambda run: _seed_key(run.seed))
-                finals = [run.curve[max(run.curve)] for run in members if run.curve]
-                final_steps |= {max(run.curve) for run in members if run.curve}
-                row.append(_final_cell(finals, args.digits))
-            if any(run.threshold is not None for label in rows for run in groups.get(label, [])):
-                thresholds.update(
-                    f"{format_number(run.threshold, 0)} on "
-                    f"{renames.get(titles[task], titles[task])}"
-                    for label in rows for run in groups.get(label, [])
-                    if run.threshold is not None
-                )  # fmt: skip
-                header.append(f"{_escape(renames.get(titles[task], titles[task]))} solved")
-                for row, label in zip(columns, rows, strict=True):
-                    row.append(_solved_cell(groups.get(label, [])))
-            continue
-        steps = requested or _task_steps(groups)
-        header += [f"{_escape(name)} @{format_step(s)}" for s in steps]
-        if args.auc:
-            header.append(f"{_escape(name)} AUC")
-        for row, label in zip(columns, rows, strict=True):
-            members = groups.get(label, [])
-            cells = [[run.curve[s] for run in members if s in run.curve] for s in steps]
-            row += [_cell(values, args.digits) for values in cells]
-            if any(0 < len(values) < len(members) for values in cells):
-                uneven.append(f"{label} on {task}")
-            if args.auc:
-                row.append(_cell([_run_auc(run) for run in members if run.curve], args.digits))
-
+    columns: list[list[str]] = [[escape(renames.get(label, label))] for label in rows]
     if args.layout == "final":
-        at = (
-            f"at step {format_step(min(final_steps))}"
-            if len(final_steps) == 1
-            else "at steps " + ", ".join(format_step(s) for s in sorted(final_steps))
+        final_steps: set[int] = set()
+        thresholds: set[str] = set()
+        for task in tasks:
+            title = renames.get(titles[task], titles[task])
+            head, cells, steps, found = _final_columns(args, by_task[task], rows, title)
+            header += head
+            for row, more in zip(columns, cells, strict=True):
+                row += more
+            final_steps |= steps
+            thresholds |= found
+        return header, 1, columns, _final_notes(args, final_steps, thresholds)
+    uneven: list[str] = []
+    for task in tasks:
+        name = renames.get(task, task)
+        head, cells, short = _step_columns(args, task, by_task[task], rows, requested, name)
+        header += head
+        for row, more in zip(columns, cells, strict=True):
+            row += more
+        uneven += short
+    return header, 1, columns, _step_notes(args, uneven)
+
+
+def _final_columns(
+    args: TableArgs, groups: dict[str, list[TableRun]], rows: list[str], title: str
+) -> tuple[list[str], list[list[str]], set[int], set[str]]:
+    """One task's ``final`` columns (``title``: the task's column name): their header, each
+    row's cells, the steps of the final values and the task's success thresholds."""
+    header = [escape(title)]
+    cells: list[list[str]] = []
+    final_steps: set[int] = set()
+    for label in rows:
+        members = sorted(groups.get(label, []), key=lambda run: seed_key(run.seed))
+        finals = [run.curve[max(run.curve)] for run in members if run.curve]
+        final_steps |= {max(run.curve) for run in members if run.curve}
+        cells.append([final_cell(finals, args.digits)])
+    thresholds = {
+        f"{format_number(run.threshold, 0)} on {title}"
+        for label in rows for run in groups.get(label, [])
+        if run.threshold is not None
+    }  # fmt: skip
+    if thresholds:
+        header.append(f"{escape(title)} solved")
+        for row, label in zip(cells, rows, strict=True):
+            row.append(_solved_cell(groups.get(label, [])))
+    return header, cells, final_steps, thresholds
+
+
+def _final_notes(args: TableArgs, final_steps: set[int], thresholds: set[str]) -> list[str]:
+    """The footnotes of ``--layout final``."""
+    at = (
+        f"at step {format_step(min(final_steps))}"
+        if len(final_steps) == 1
+        else "at steps " + ", ".join(format_step(s) for s in sorted(final_steps))
+    )
+    notes = [
+        f"Cells: each run's final {args.metric} (its last evaluation, {at}), mean ± std "
+        "over the runs of each row and task, then each run's value in seed order; "
+        f"{SPREAD_NOTE}."
+    ]
+    if thresholds:
+        notes.append(
+            "Solved: runs whose greedy evaluation return (the env's own, "
+            "eval_dense_return_mean: before sparsification and action cost) reached the "
+            f"task's success threshold ({', '.join(sorted(thresholds))}) at some "
+            "evaluation, of the runs of the cell; median: the median first such step, an "
+            "unsolved run counting as never."
         )
-        notes = [
-            f"Cells: each run's final {args.metric} (its last evaluation, {at}), mean ± std "
-            "over the runs of each row and task, then each run's value in seed order; "
-            f"{SPREAD_NOTE}."
-        ]
-        if thresholds:
-            notes.append(
-                "Solved: runs whose greedy evaluation return (the env's own, "
-                "eval_dense_return_mean: before sparsification and action cost) reached the "
-                f"task's success threshold ({', '.join(sorted(thresholds))}) at some "
-                "evaluation, of the runs of the cell; median: the median first such step, an "
-                "unsolved run counting as never."
-            )
-        return header, 1, columns, notes
+    return notes
+
+
+def _step_columns(
+    args: TableArgs,
+    task: str,
+    groups: dict[str, list[TableRun]],
+    rows: list[str],
+    requested: list[int],
+    name: str,
+) -> tuple[list[str], list[list[str]], list[str]]:
+    """One task's ``steps`` columns (``name``: the task as its columns show it): their
+    header, each row's cells, and the rows whose runs differ in length."""
+    steps = requested or _task_steps(groups)
+    header = [f"{escape(name)} @{format_step(s)}" for s in steps]
+    if args.auc:
+        header.append(f"{escape(name)} AUC")
+    cells: list[list[str]] = []
+    uneven: list[str] = []
+    for label in rows:
+        members = groups.get(label, [])
+        values_at = [[run.curve[s] for run in members if s in run.curve] for s in steps]
+        row = [count_cell(values, args.digits) for values in values_at]
+        if any(0 < len(values) < len(members) for values in values_at):
+            uneven.append(f"{label} on {task}")
+        if args.auc:
+            row.append(count_cell([_run_auc(run) for run in members if run.curve], args.digits))
+        cells.append(row)
+    return header, cells, uneven
+
+
+def _step_notes(args: TableArgs, uneven: list[str]) -> list[str]:
+    """The footnotes of ``--layout steps``."""
     notes = [
         f"Cells: mean ± std (n=runs) of {args.metric} over the runs of each row and task; "
         f"{SPREAD_NOTE}."
@@ -498,24 +341,24 @@ def _group_layout(
             f"n varies: runs differ in length ({', '.join(uneven)}); each step cell averages "
             "the runs that reached that step."
         )
-    return header, 1, columns, notes
+    return notes
 
 
 def _runs_layout(
-    args: TableArgs, runs: list[_Run], requested: list[int], renames: dict[str, str]
+    args: TableArgs, runs: list[TableRun], requested: list[int], renames: dict[str, str]
 ) -> _Layout:
     """One row per run: its task (when several), group and seed, then its value per step."""
     tasks = _tasks(runs)
     order = {task: i for i, task in enumerate(tasks)}
-    ordered = sorted(runs, key=lambda r: (order[r.task], r.key, r.label, _seed_key(r.seed)))
+    ordered = sorted(runs, key=lambda r: (order[r.task], r.key, r.label, seed_key(r.seed)))
     steps = requested or sorted({s for run in runs for s in run.curve})
     labels = ["task"] if len(tasks) > 1 else []
     labels += [" ".join(args.group_by) or "group", "seed"]
     header = labels + [format_step(s) for s in steps]
     columns: list[list[str]] = []
     for run in ordered:
-        row = [_escape(renames.get(run.task, run.task))] if len(tasks) > 1 else []
-        row += [_escape(renames.get(run.label, run.label)), _escape(run.seed)]
+        row = [escape(renames.get(run.task, run.task))] if len(tasks) > 1 else []
+        row += [escape(renames.get(run.label, run.label)), escape(run.seed)]
         for step in steps:
             if step not in run.curve:
                 row.append(MISSING)
@@ -533,15 +376,11 @@ def _runs_layout(
     return header, len(labels), columns, notes
 
 
-def _run_auc(run: _Run) -> float:
+def _run_auc(run: TableRun) -> float:
     steps = sorted(run.curve)
     return curve_auc(
         np.array(steps, dtype=float), np.array([run.curve[s] for s in steps], dtype=float)
     )
-
-
-def _escape(text: str) -> str:
-    return text.replace("|", "\\|")
 
 
 def run_table(args: TableArgs) -> str:

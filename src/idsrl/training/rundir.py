@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from idsrl.algo.config import Config, from_json_dict, resolve
+from idsrl.algo.config import RESUMABLE_FIELDS, Config, from_json_dict, resolve
 from idsrl.errors import CheckpointError, ConfigError
 from idsrl.training.checkpoint import (
     checkpoint_path,
@@ -28,20 +28,6 @@ from idsrl.training.checkpoint import (
 
 #: What a run writes in its directory (``--overwrite`` deletes exactly these).
 RUN_FILES = ("checkpoints", "tb", "metrics.csv", "config.json", "nonfinite.json")
-
-# Fields a resumed run may change; any other difference would make it a different run.
-RESUMABLE_CHANGES = frozenset(
-    {
-        "steps",
-        "progress",
-        "tensorboard",
-        "device",
-        "out",
-        "checkpoint_every",
-        "compile",
-        "threads",
-    }
-)
 
 #: A checkpoint read for a resume, and the file it came from.
 Loaded = tuple[dict[str, Any], Path]
@@ -113,11 +99,11 @@ def clear_run(run_dir: Path) -> None:
 
 def check_same_run(saved: Config, new: Config) -> None:
     """Refuse a resume whose config differs from the saved run's beyond
-    :data:`RESUMABLE_CHANGES` (``auto`` precision keeps the saved one)."""
+    :data:`RESUMABLE_FIELDS` (``auto`` precision keeps the saved one)."""
     a, b = dataclasses.asdict(saved), dataclasses.asdict(new)
     if b["matmul_dtype"] == "auto":  # auto on resume: keep the run's precision
         b["matmul_dtype"] = a["matmul_dtype"]
-    changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_CHANGES)
+    changed = sorted(k for k in a if a[k] != b[k] and k not in RESUMABLE_FIELDS)
     if changed:
         details = ", ".join(f"{k}: {a[k]!r} -> {b[k]!r}" for k in changed)
         raise ConfigError(f"the resumed config differs from the saved run in {details}")

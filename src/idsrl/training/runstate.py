@@ -51,7 +51,7 @@ class RunState:
     """The state of one run that a checkpoint holds; the env, learner and buffer are shared
     with the trainer, which steps, updates and fills them. The run is seed ``index`` of the
     (seed-batched) learner; its checkpoint holds that seed's part, in a lone run's format
-    (:meth:`EnsembleLearner.seed_state_dict`)."""
+    (:meth:`EnsembleLearner.state_dict`)."""
 
     def __init__(
         self,
@@ -138,7 +138,7 @@ class RunState:
         return {
             "config": to_json_dict(self.config),
             "step": self.step,
-            "learner": self.learner.seed_state_dict(self.index),
+            "learner": self.learner.state_dict(self.index),
             "buffer": self.buffer.state_dict(),
             "rng": self.rng.bit_generator.state,
             "episode": self.episode,
@@ -173,7 +173,7 @@ class RunState:
         state, path = load_latest(run_dir) if loaded is None else loaded
         quarantine_newer(run_dir, path)
         self.last_checkpoint = path
-        self.learner.load_seed_state_dict(self.index, state["learner"])
+        self.learner.load_state_dict(state["learner"], self.index)
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
         self.step = int(state["step"])
