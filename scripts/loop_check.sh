@@ -17,6 +17,7 @@ for algo in ids sac redq sunrise; do
   done
   idsrl train --algo "$algo" --seeds 0 1 "${common[@]}" --out "$out/$algo/seeds" > /dev/null
 done
-# A run stopped at 1000 steps, whose checkpoint the code after the change resumes.
-idsrl train --algo ids --seed 0 "${common[@]}" --steps 1000 --out "$out/ids/stopped/seed0" > /dev/null
+# A run stopped at 1250 steps (checkpoints at 1000 and 1250), which the code after the
+# change resumes to 1500: it must log what the uninterrupted lone run did.
+idsrl train --algo ids --seed 0 "${common[@]}" --steps 1250 --out "$out/ids/stopped/seed0" > /dev/null
 echo "loop_check: runs under $out"

@@ -188,3 +188,18 @@ def test_evaluate_names_a_sparse_task_and_its_dense_return(
     assert main(["evaluate", str(out), "--episodes", "1"]) == 0
     printed = capsys.readouterr().out
     assert "sac on Pendulum-v1, tau=-1.5: return" in printed and "(dense " in printed
+
+
+def test_the_resume_help_names_exactly_the_fields_a_resume_may_change() -> None:
+    """--resume's help lists the session's fields (idsrl.algo.config.RESUMABLE_FIELDS), the
+    split that decides what a resumed run may change."""
+    import inspect
+    import re
+
+    from idsrl.algo.config import RESUMABLE_FIELDS
+    from idsrl.cli import TrainCommand
+
+    source = inspect.getsource(TrainCommand)
+    help_text = source[source.index("resume: Path | None = None") :].split('"""')[1]
+    named = set(re.findall(r"--([a-z-]+)", help_text))
+    assert named == {name.replace("_", "-") for name in RESUMABLE_FIELDS}

@@ -151,27 +151,34 @@ def _filled_buffer(members: int) -> ReplayBuffer:
     return buf
 
 
-def _count_updates(learner: EnsembleLearner, v: float, steps: int) -> list[int]:
-    learner.update_critic = lambda batch: torch.tensor(v)  # type: ignore[method-assign]
-    learner.update_actor = lambda batch: None  # type: ignore[method-assign]
+def _count_updates(
+    monkeypatch: pytest.MonkeyPatch, learner: EnsembleLearner, v: float, steps: int
+) -> list[int]:
+    """The critic updates of ``steps`` env steps of the UTD room when every critic update's
+    target variance is ``v`` (the updates themselves replaced)."""
+    from idsrl.algo import utd
+
+    monkeypatch.setattr(utd, "critic_update", lambda lr, batch, active=None: torch.tensor([v]))
+    monkeypatch.setattr(utd, "actor_update", lambda lr, batch: None)
     buf = _filled_buffer(learner.n)
     return [learner.update(buf) for _ in range(steps)]
 
 
-def test_dynamic_utd_with_zero_variance_is_one() -> None:
-    counts = _count_updates(make_learner("ids"), v=0.0, steps=200)
+def test_dynamic_utd_with_zero_variance_is_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    counts = _count_updates(monkeypatch, make_learner("ids"), v=0.0, steps=200)
     assert counts == [1] * 200
 
 
-def test_dynamic_utd_with_large_variance_approaches_two() -> None:
-    counts = _count_updates(make_learner("ids"), v=1e9, steps=3000)
+def test_dynamic_utd_with_large_variance_approaches_two(monkeypatch: pytest.MonkeyPatch) -> None:
+    counts = _count_updates(monkeypatch, make_learner("ids"), v=1e9, steps=3000)
     # p = 1/2: a geometric number of updates, mean sum_{k<20} 2^-k ~= 2 (sd of the mean 0.026)
     assert np.mean(counts) == pytest.approx(2.0, abs=0.12)
     assert max(counts) <= 20
 
 
-def test_dynamic_utd_never_exceeds_the_cap() -> None:
-    counts = _count_updates(make_learner("ids", max_critic_updates=3), v=1e9, steps=500)
+def test_dynamic_utd_never_exceeds_the_cap(monkeypatch: pytest.MonkeyPatch) -> None:
+    counts = _count_updates(monkeypatch, make_learner("ids", max_critic_updates=3), v=1e9,
+                            steps=500)  # fmt: skip
     assert max(counts) == 3 and min(counts) == 1
 
 

@@ -199,8 +199,9 @@ def test_bfloat16_keeps_float32_masters_and_optimizer_state(implementation: str)
     for module in (learner.actor, learner.critic, learner.target_critic):
         assert all(p.dtype == torch.float32 for p in module.parameters())
     for opt in (learner.actor_opt, learner.critic_opt, learner.alpha_opt):
-        for state in opt.state.values():
-            assert state["exp_avg"].dtype == state["exp_avg_sq"].dtype == torch.float32
+        assert opt.exp_avg and all(m.dtype == torch.float32 for m in opt.exp_avg)
+        assert all(v.dtype == torch.float32 for v in opt.exp_avg_sq)
+        assert all(s["exp_avg"].dtype == torch.float32 for s in opt.slot_state(0).values())
 
 
 def test_explicit_shadows_equal_the_cast_of_the_masters_after_every_step() -> None:

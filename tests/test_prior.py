@@ -84,7 +84,7 @@ def test_the_prior_is_fixed_and_the_trained_part_is_unchanged_at_init() -> None:
     prior = _prior_tensors(critic)
     # No gradient, not among the optimizer's parameters; the target's prior is the online's.
     assert all(not p.requires_grad for p in critic.prior.parameters())
-    trained = {id(p) for group in learner.critic_opt.param_groups for p in group["params"]}
+    trained = {id(p) for p in learner.critic_opt.params}
     assert not trained & {id(p) for p in critic.prior.parameters()}
     assert trained == {id(p) for p in critic.net.parameters()}
     assert all(torch.equal(a, b) for a, b in zip(prior, _prior_tensors(target), strict=True))
@@ -273,7 +273,7 @@ def test_each_seed_of_a_batched_learner_is_its_lone_run_with_the_prior(algo: str
         assert mine.keys() == theirs.keys() and "critic.prior.weights.0" in mine
         for key in mine:
             assert torch.equal(mine[key], theirs[key]), f"seed {seed}: {key} differs"
-        # ... and the plain learner of that seed (torch.optim.Adam) makes the same updates.
+        # ... and the learner of that seed alone, fed a plain replay, makes the same updates.
         plain = EnsembleLearner(dataclasses.replace(config, seed=seed), OBS, ACT, CPU)
         buffer = _buffer(config, seed)
         for _ in range(6):

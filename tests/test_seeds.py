@@ -151,8 +151,9 @@ def test_a_seed_that_sat_out_and_the_seeds_that_went_on_are_their_lone_runs(
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_seed_in_the_batched_learner_is_its_lone_run(algo: str) -> None:
-    """The plain learner (torch.optim.Adam, fused) and seed 3 of a batched learner of seeds
-    3 and 8 (SlotAdam: the same fused kernel per seed) make the same updates, bit for bit."""
+    """The learner of seed 3 alone, fed a plain replay buffer, and seed 3 of a learner of
+    seeds 3 and 8 (SlotAdam: the same fused kernel per seed) make the same updates, bit for
+    bit (tests/test_optim.py: SlotAdam's slot is torch.optim.Adam's update)."""
     torch.set_num_threads(1)
     config = _config(algo, seed=3)
     batched, _ = _learn(config, [3, 8], 6)

@@ -27,8 +27,8 @@ class TrainCommand:
     config: Annotated[Config, tyro.conf.arg(name="")]
     resume: Path | None = None
     """Continue the run saved in this directory (its saved config is the default of every
-    flag; only --steps, --device, --progress, --tensorboard, --checkpoint-every, --compile,
-    --threads may change)."""
+    flag; only the session's fields may change: --steps, --out, --device, --checkpoint-every,
+    --progress, --tensorboard, --compile, --threads)."""
     overwrite: bool = False
     """Replace the run already in --out instead of refusing."""
     config_file: Annotated[Path | None, tyro.conf.arg(name="config", metavar="FILE")] = None

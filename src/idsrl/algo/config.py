@@ -61,6 +61,13 @@ class Config(AlgoConfig, SessionConfig, RunConfig, TaskConfig, PresetConfig):
 RESUMABLE_FIELDS = frozenset(f.name for f in dataclasses.fields(SessionConfig))
 
 
+_SAC: dict[str, Any] = dict(
+    num_members=1, critics_per_member=2, target_pool="own", target_subset=2,
+    actor_q="own", explore="sample", eval_action="mean_action", utd="fixed",
+    critic_updates=1, bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
+    action_noise="white",
+)  # fmt: skip
+
 ALGO_PRESETS: dict[str, dict[str, Any]] = {
     "ids": dict(
         num_members=8, critics_per_member=1, target_pool="ensemble", target_subset=2,
@@ -74,18 +81,9 @@ ALGO_PRESETS: dict[str, dict[str, Any]] = {
         bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
         action_noise="white",
     ),
-    "sac": dict(
-        num_members=1, critics_per_member=2, target_pool="own", target_subset=2,
-        actor_q="own", explore="sample", eval_action="mean_action", utd="fixed",
-        critic_updates=1, bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
-        action_noise="white",
-    ),
-    "sac-pink": dict(
-        num_members=1, critics_per_member=2, target_pool="own", target_subset=2,
-        actor_q="own", explore="sample", eval_action="mean_action", utd="fixed",
-        critic_updates=1, bootstrap_prob=1.0, loss_normalization="mean", backup_temperature=0.0,
-        action_noise="pink",
-    ),
+    "sac": _SAC,
+    # sac with pink behaviour noise: the correlated-noise control of the exploration study.
+    "sac-pink": dict(_SAC, action_noise="pink"),
     "redq": dict(
         num_members=1, critics_per_member=10, target_pool="own", target_subset=2,
         actor_q="mean", explore="sample", eval_action="mean_action", utd="fixed",
