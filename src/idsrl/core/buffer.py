@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -194,10 +195,9 @@ class SeedReplay:
             previous = zip(self.buffers, active, self._last, strict=True)
             parts = [b.sample(batch_size) if on else last for b, on, last in previous]
         self._last = parts
-        return Batch(
-            obs=torch.stack([p.obs for p in parts]), act=torch.stack([p.act for p in parts]),
-            reward=torch.stack([p.reward for p in parts]),
-            next_obs=torch.stack([p.next_obs for p in parts]),
-            terminated=torch.stack([p.terminated for p in parts]),
-            mask=torch.stack([p.mask for p in parts]),
-        )  # fmt: skip
+        if len(parts) == 1:  # a lone run: views with a seed axis of 1, no copy per update
+            return Batch(
+                *(getattr(parts[0], f.name).unsqueeze(0) for f in dataclasses.fields(Batch))
+            )
+        return Batch(*(torch.stack([getattr(p, f.name) for p in parts])
+                       for f in dataclasses.fields(Batch)))  # fmt: skip

@@ -33,6 +33,12 @@ STAT_NAMES = ("critic_loss", "actor_loss", "alpha_loss", "target_var", "q_mean",
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+def finite_sums(stats: Any) -> torch.Tensor:
+    """Whether each seed's running sums (``UpdateStats``, :data:`STAT_NAMES`) are all finite,
+    ``[S]`` bool on the device: one check for every run of a step, no host sync."""
+    return torch.isfinite(torch.stack([getattr(stats, name) for name in STAT_NAMES])).all(0)
+
+
 class NonFiniteGuard:
     """The NaN/inf checks of one run, and the report that names the first bad value."""
 
@@ -48,12 +54,10 @@ class NonFiniteGuard:
 
     # --- the checks --------------------------------------------------------------------------
 
-    def count_update(self) -> None:
-        """After each learner update: count it (on the device) if its run's sums are
-        finite."""
-        s, i = self.run.learner.stats, self.run.index
-        sums = torch.stack([getattr(s, name)[i] for name in STAT_NAMES])
-        self.finite_updates += torch.isfinite(sums).all()
+    def count_update(self, finite: torch.Tensor) -> None:
+        """After each learner update: count it (on the device) if its run's sums are finite
+        (``finite``: this run's entry of :func:`finite_sums`)."""
+        self.finite_updates += finite
 
     def drained(self) -> None:
         """The learner's sums were moved to the host: the count starts again."""

@@ -48,7 +48,7 @@ from idsrl.training.evaluation import (
     greedy_env_actions,
     metrics_row,
 )
-from idsrl.training.guards import NonFiniteGuard, StopSignals, interruption
+from idsrl.training.guards import NonFiniteGuard, StopSignals, finite_sums, interruption
 from idsrl.training.records import Records
 from idsrl.training.resources import check_memory, resolve_device, set_threads, warn_if_cpu_shared
 from idsrl.training.rundir import Loaded, common_checkpoints, run_configs
@@ -186,8 +186,9 @@ class Trainer:
         runs together. Also counts, on the device, the updates whose running sums stayed
         finite (for the non-finite report's first bad step)."""
         done = self.learner.update(self.replay)
-        for guard in self.guards:
-            guard.count_update()
+        finite = finite_sums(self.learner.stats)
+        for i, guard in enumerate(self.guards):
+            guard.count_update(finite[i])
         return done
 
     # --- statistics and evaluation ---------------------------------------------------------
