@@ -31,14 +31,16 @@ def read_rows(run: Path) -> dict[int, dict[str, str]]:
         return {int(float(r["step"])): r for r in csv.DictReader(handle)}
 
 
-def value(rows: dict[int, dict[str, str]], step: int, column: str, digits: int) -> str:
+def value(rows: dict[int, dict[str, str]], step: int, column: str, digits: int, sig: int) -> str:
     row = rows.get(step)
     if row is None:
         return "—"
     if column not in row:
         raise SystemExit(f"metrics.csv has no column {column!r}")
     number = float(row[column])
-    return "—" if not math.isfinite(number) else f"{round(number, digits) + 0.0:.{digits}f}"
+    if not math.isfinite(number):
+        return "—"
+    return f"{number:.{sig}g}" if sig else f"{round(number, digits) + 0.0:.{digits}f}"
 
 
 def main() -> None:
@@ -54,7 +56,9 @@ def main() -> None:
     parser.add_argument("--steps", nargs="+", type=int, required=True)
     parser.add_argument("--columns", nargs="+", required=True, help="metrics.csv columns")
     parser.add_argument("--headers", nargs="+", help="the columns' headers (default: names)")
-    parser.add_argument("--digits", type=int, default=2)
+    parser.add_argument("--digits", type=int, default=2, help="digits after the point")
+    parser.add_argument("--sig", type=int, default=0,
+                        help="significant digits, not --digits (values near 0)")  # fmt: skip
     args = parser.parse_args()  # fmt: skip
     headers = args.headers or args.columns
     if len(headers) != len(args.columns):
@@ -73,7 +77,7 @@ def main() -> None:
             if not any(step in rows for rows in tables):
                 raise SystemExit(f"no run of {directory} logged step {step}")
             label = f"{step // 1000}K" if step % 1000 == 0 else str(step)
-            cells = [" / ".join(value(rows, step, c, args.digits) for rows in tables)
+            cells = [" / ".join(value(rows, step, c, args.digits, args.sig) for rows in tables)
                      for c in args.columns]  # fmt: skip
             print(f"| {name} | {label} | {' | '.join(cells)} |")
     print()
