@@ -201,8 +201,11 @@ class AlgoConfig:
     checkpointed with the run. Under explore='sample' the chosen member samples with it;
     under 'ids' and 'ucb' every candidate (each of the k samples of each of the N actors)
     has a sequence of its own, so each candidate follows a correlated path through the
-    episode (a remedy of issue 25). The warm-up's uniform actions and the greedy evaluation
-    are unchanged. Preset: white; sac-pink pink."""
+    episode (a remedy of issue 25: under 'ids' on MountainCarContinuous-v0, seed 0, it
+    collapsed like white candidates, to two digits in every diagnostic up to 20K steps; the
+    rule still picks the candidate of least regret, so the executed path is not one pink
+    sequence; docs/results/exploration-probes/). The warm-up's uniform actions and the greedy
+    evaluation are unchanged. Preset: white; sac-pink pink."""
     candidates_per_actor: int = 1
     """k: actions each actor proposes per step (K = k*N candidates). 1: k = 4 did worse on
     sparse Hopper-v5 at eta 10 (docs/results/sensitivity/)."""
