@@ -53,6 +53,9 @@ def test_update_and_acting_flops_by_hand() -> None:
     # mean of all critics at all members' actions: 12 rows.
     mean = Shapes(**{**TINY.__dict__, "actor_q": "mean"})
     assert actor_update_flops(mean) == 288 + 480 + 480 + 480
+    # optimistic actors need every critic at every member's actions too.
+    optimistic = Shapes(**{**TINY.__dict__, "actor_optimism": 1.0})
+    assert actor_update_flops(optimistic) == 288 + 480 + 480 + 480
     # acting: 2 actors * 48 + 2 critics at K = 2 candidates * 40.
     assert acting_flops(TINY) == 96 + 160
     assert acting_flops(Shapes(**{**TINY.__dict__, "explore": "sample"})) == 96

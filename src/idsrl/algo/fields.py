@@ -186,6 +186,13 @@ class AlgoConfig:
     # --- actor (SPEC §3) ------------------------------------------------------------------
     actor_q: Literal["own", "mean"] | None = None
     """'own': the member's own critics (min over its twins); 'mean': the mean of all critics."""
+    actor_optimism: float = 0.0
+    """kappa of optimistic actors: member n's actor maximises Q + kappa*sigma at its action,
+    Q as actor_q says and sigma the std over every online critic of the ensemble (eq. 3's,
+    1/E), so the actors propose the actions the critics disagree on and IDS has candidates
+    to direct; the gradient reaches the action through sigma too. It costs every critic at
+    every member's actions in the actor update (as actor_q='mean' does). 0: off (the
+    default, the paper's actors); a remedy of issue 25, not yet measured."""
 
     # --- exploration (SPEC §2, §5) --------------------------------------------------------
     explore: Literal["ids", "ucb", "sample"] | None = None

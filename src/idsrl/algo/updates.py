@@ -78,6 +78,27 @@ def _polyak(learner: EnsembleLearner, active: Sequence[bool] | None) -> None:
         polyak_update([t[block] for t in target], [o[block] for o in online], tau)
 
 
+def all_critics_actor_value(learner: EnsembleLearner, obs: Tensor, a: Tensor) -> Tensor:
+    """What each actor maximises, from every critic at every member's actions ``a``
+    ``[S*N, B, A]``: the mean of the critics (``actor_q='mean'``) or the member's own
+    critics' min (``'own'``), plus ``actor_optimism`` times their std; ``[S, N, B]``."""
+    c = learner.config
+    seeds, batch_size = obs.shape[0], obs.shape[1]
+    n, per, e, a_dim = learner.n, learner.per, learner.num_critics, learner.act_dim
+    all_a = a.reshape(seeds, 1, n * batch_size, a_dim)
+    all_a = all_a.expand(-1, e, -1, -1).reshape(seeds * e, -1, a_dim)
+    q_all = learner.critic_fn(learner.per_seed(obs.repeat(1, n, 1), e), all_a, frozen=True)
+    q_all = q_all.view(seeds, e, n, batch_size)
+    if c.actor_q == "mean":
+        base = q_all.mean(1)
+    else:  # member m's critics m*per..(m+1)*per-1 at member m's actions: the diagonal blocks
+        own = torch.diagonal(q_all.view(seeds, n, per, n, batch_size), dim1=1, dim2=3)
+        base = own.amin(1).permute(0, 2, 1)
+    if c.actor_optimism == 0:
+        return base
+    return fm.optimistic_actor_value(base, q_all, c.actor_optimism, dim=1)
+
+
 def actor_update(learner: EnsembleLearner, batch: Batch) -> None:
     """One actor update and one temperature update of all members of every seed, on a
     seed-axis batch."""
@@ -86,17 +107,13 @@ def actor_update(learner: EnsembleLearner, batch: Batch) -> None:
     seeds, batch_size = batch.reward.shape
     n, per, e, a_dim = learner.n, learner.per, learner.num_critics, learner.act_dim
     a, _, log_pi, _, _ = learner.sample_actions(batch.obs)
-    if c.actor_q == "own":
+    if c.actor_q == "own" and c.actor_optimism == 0:
         own_a = a.view(seeds, n, 1, batch_size, a_dim)
         own_a = own_a.expand(-1, -1, per, -1, -1).reshape(-1, batch_size, a_dim)
         obs = learner.per_seed(batch.obs, e)
         q = learner.critic_fn(obs, own_a, frozen=True).view(seeds, n, per, -1).amin(2)
     else:
-        all_a = a.reshape(seeds, 1, n * batch_size, a_dim)
-        all_a = all_a.expand(-1, e, -1, -1).reshape(seeds * e, -1, a_dim)
-        obs = learner.per_seed(batch.obs.repeat(1, n, 1), e)
-        q = learner.critic_fn(obs, all_a, frozen=True)
-        q = q.view(seeds, e, n, -1).mean(1)
+        q = all_critics_actor_value(learner, batch.obs, a)
     alpha = learner.log_alpha.detach().exp().view(seeds, n)
     log_alpha = learner.log_alpha.view(seeds, n)
     log_pi = log_pi.view(seeds, n, batch_size)

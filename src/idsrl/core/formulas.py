@@ -233,6 +233,18 @@ def actor_loss(
     return masked_mean(alpha.unsqueeze(-1) * log_pi - q, mask, normalization).sum()
 
 
+def optimistic_actor_value(q_base: Tensor, q_all: Tensor, kappa: float, dim: int = 0) -> Tensor:
+    """Optimistic actors (issue 25; not in the paper): ``Q + kappa * sigma``.
+
+    ``q_base`` is the value each actor maximises (SPEC §3's ``actor_q``), ``q_all`` every
+    critic's value at the same actions with the critics along ``dim``, and ``sigma`` their
+    std as in eq. 3 (1/E). The variance is floored at 1e-12 before the square root, so
+    that critics that agree exactly give a zero bonus with a finite gradient.
+    """
+    var = ensemble_mean_var(q_all, dim=dim)[1]
+    return q_base + kappa * var.clamp_min(1e-12).sqrt()
+
+
 def temperature_loss(
     log_alpha: Tensor,
     log_pi: Tensor,

@@ -65,6 +65,8 @@ class Shapes:
     explore: str
     """'ids', 'ucb' or 'sample'."""
     candidates_per_actor: int = 1
+    actor_optimism: float = 0.0
+    """kappa > 0 evaluates every critic at every member's actions, as actor_q='mean' does."""
 
     @classmethod
     def of(cls, config: Config, obs_dim: int, act_dim: int) -> Shapes:
@@ -73,7 +75,7 @@ class Shapes:
         assert c.target_subset is not None and c.actor_q is not None and c.explore is not None
         return cls(obs_dim, act_dim, tuple(c.hidden_sizes), c.batch_size, c.num_members,
                    c.critics_per_member, c.target_subset, c.actor_q, c.explore,
-                   c.candidates_per_actor)  # fmt: skip
+                   c.candidates_per_actor, c.actor_optimism)  # fmt: skip
 
     @property
     def critics(self) -> int:
@@ -110,9 +112,11 @@ def actor_update_flops(s: Shapes) -> int:
 
     Actor forward and backward (N x B rows); critic forward and the backward to the action
     input through frozen weights: ``actor_q='own'`` evaluates each member's own critics at its
-    actions (E x B rows), ``'mean'`` every critic at every member's actions (E x N x B rows).
+    actions (E x B rows), ``'mean'`` (or ``actor_optimism > 0``) every critic at every
+    member's actions (E x N x B rows).
     """
-    rows = s.critics * s.batch * (s.members if s.actor_q == "mean" else 1)
+    every = s.actor_q == "mean" or s.actor_optimism > 0
+    rows = s.critics * s.batch * (s.members if every else 1)
     actor_rows = s.members * s.batch
     return (
         mlp_forward_flops(s.actor_sizes, actor_rows)
