@@ -35,6 +35,14 @@ def test_run_fields_of_a_run_from_before_the_record() -> None:
     assert run_fields(old_bf16)["precision_mode"] == "bf16-unrecorded"
 
 
+def test_an_option_added_after_the_run_reads_as_its_default() -> None:
+    old = {"config": {"algo": "ids", "matmul_dtype": "float32"}, "device": "cpu"}
+    assert run_fields(old)["critic_prior_scale"] == 0.0
+    assert run_fields(old)["actor_optimism"] == 0.0
+    newer = {"config": {"algo": "ids", "critic_prior_scale": 3.0}}
+    assert run_fields(newer)["critic_prior_scale"] == 3.0
+
+
 def test_solved_step_is_the_first_evaluation_at_or_above_the_threshold() -> None:
     import math
 

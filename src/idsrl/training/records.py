@@ -12,6 +12,7 @@ file, an experiment tracker) is a new subclass and one line there.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from collections.abc import Mapping, Sequence
@@ -189,13 +190,20 @@ def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
 RECORD_FIELDS = ("precision_mode", "cpu", "torch_threads")
 
 
+_FIELD_DEFAULTS: dict[str, Any] = {
+    f.name: f.default for f in dataclasses.fields(Config) if f.default is not dataclasses.MISSING
+}
+
+
 def run_fields(record: Mapping[str, Any]) -> dict[str, Any]:
     """A config.json record as one flat mapping to group runs by: the config's fields, and
     :data:`RECORD_FIELDS` of what ran: ``precision_mode``, ``cpu`` (the CPU's model, or the
     CUDA device's name) and ``torch_threads``. Runs written before these were recorded say
     ``float32`` where their config does (nothing else could have run), else
-    ``bf16-unrecorded``, and ``unrecorded`` for the machine."""
-    config = dict(record["config"])
+    ``bf16-unrecorded``, and ``unrecorded`` for the machine. A config field the record
+    lacks (an option added after the run) reads as its default: options are added off by
+    default, so the default is what the run computed."""
+    config = {**_FIELD_DEFAULTS, **record["config"]}
     hardware = record.get("hardware") or {}
     mode = record.get("precision_mode")
     if mode is None:
