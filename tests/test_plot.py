@@ -89,3 +89,16 @@ def test_one_task_keeps_one_panel_and_single_forces_it(tmp_path: Path) -> None:
     sparse = write_run(tmp_path, "Hopper-v5", "ids", 1, 0.9, [0.0, 1.0])
     single = plot_curves(PlotArgs(runs=[*dense, sparse], out=tmp_path / "s.png", layout="single"))
     assert [c.label for c in single] == ["ids", "sac", "ids (sparse)"]
+
+
+def test_rename_names_the_groups_and_refuses_an_unknown_one(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib", reason="the plot extra (matplotlib) is not installed")
+    from idsrl.errors import ConfigError
+
+    runs = [write_run(tmp_path, "Hopper-v5", a, 0, None, [1.0, 2.0]) for a in ("ids", "sac")]
+    curves = plot_curves(PlotArgs(runs=runs, out=tmp_path / "r.png", rename=("sac", "SAC")))
+    assert [c.label for c in curves] == ["ids", "SAC"]
+    with pytest.raises(ConfigError, match="--rename 'td3': no group of that name"):
+        plot_curves(PlotArgs(runs=runs, out=tmp_path / "x.png", rename=("td3", "TD3")))
+    with pytest.raises(ConfigError, match="--rename takes OLD NEW pairs"):
+        plot_curves(PlotArgs(runs=runs, out=tmp_path / "y.png", rename=("sac",)))

@@ -23,6 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from idsrl.errors import ConfigError
+from idsrl.experiments.table_format import rename_pairs
 from idsrl.training.records import run_fields
 
 
@@ -46,6 +47,8 @@ class PlotArgs:
     precision_mode, cpu and torch_threads (idsrl.training.records.RECORD_FIELDS). A non-string value
     shows as 'field=value' (ids_eta=10), and a sparse run's label gets ' (sparse)' in a
     single panel."""
+    rename: tuple[str, ...] = ()
+    """OLD NEW pairs: show the group label OLD as NEW in the legend (as idsrl table's)."""
     layout: Literal["auto", "single", "grid"] = "auto"
     """'grid': the Figure 1 layout, one column per env with the dense panel above the sparse
     one; 'single': every curve in one panel; 'auto': grid when the runs span several tasks."""
@@ -169,6 +172,12 @@ def plot_curves(args: PlotArgs) -> list[Curve]:
     grid = args.layout == "grid" or (args.layout == "auto" and len(set(tasks)) > 1)
     loaded = [read_run(r, args.metric, tuple(args.group_by), mark_sparse=not grid)
               for r in args.runs]  # fmt: skip
+    renames = rename_pairs(tuple(args.rename))
+    unknown = sorted(set(renames) - {label for label, _, _, _ in loaded})
+    if unknown:
+        labels = ", ".join(sorted({label for label, _, _, _ in loaded}))
+        raise ConfigError(f"--rename {unknown[0]!r}: no group of that name (groups: {labels})")
+    loaded = [(renames.get(label, label), *rest) for label, *rest in loaded]
     if grid:
         curves, fig = _plot_grid(plt, args, tasks, loaded)
     else:

@@ -75,6 +75,7 @@ from idsrl.experiments.table_format import (
     final_cell,
     format_number,
     format_step,
+    rename_pairs,
 )
 from idsrl.experiments.table_runs import TableRun, find_runs, read_table_run, seed_key
 
@@ -155,12 +156,6 @@ def _task_steps(groups: dict[str, list[TableRun]]) -> list[int]:
     return sorted(chosen)
 
 
-def _renames(pairs: tuple[str, ...]) -> dict[str, str]:
-    if len(pairs) % 2:
-        raise ConfigError(f"--rename takes OLD NEW pairs; got {len(pairs)} words")
-    return dict(zip(pairs[::2], pairs[1::2], strict=True))
-
-
 def build_table(args: TableArgs) -> str:
     """The Markdown table (with its footnotes, ending in a newline) of ``args.runs``."""
     if args.digits < 0:
@@ -177,7 +172,7 @@ def build_table(args: TableArgs) -> str:
             raise ConfigError(
                 f"no run has step {step} ({args.metric} in metrics.csv); drop it from --steps"
             )
-    renames = _renames(tuple(args.rename))
+    renames = rename_pairs(tuple(args.rename))
     names = {run.label for run in runs} | {run.task for run in runs} | {r.title for r in runs}
     unknown = [old for old in renames if old not in names]
     if unknown:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from idsrl.errors import ConfigError
+
 MISSING = "—"
 
 
@@ -72,3 +74,10 @@ def final_cell(values: list[float], digits: int) -> str:
 def escape(text: str) -> str:
     """``text`` with its ``|`` escaped, to sit in a Markdown table cell."""
     return text.replace("|", "\\|")
+
+
+def rename_pairs(pairs: tuple[str, ...]) -> dict[str, str]:
+    """``--rename OLD NEW ...`` of ``idsrl table`` and ``idsrl plot`` as a mapping."""
+    if len(pairs) % 2:
+        raise ConfigError(f"--rename takes OLD NEW pairs; got {len(pairs)} words")
+    return dict(zip(pairs[::2], pairs[1::2], strict=True))
