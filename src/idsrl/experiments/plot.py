@@ -177,7 +177,8 @@ def plot_curves(args: PlotArgs) -> list[Curve]:
     if unknown:
         labels = ", ".join(sorted({label for label, _, _, _ in loaded}))
         raise ConfigError(f"--rename {unknown[0]!r}: no group of that name (groups: {labels})")
-    loaded = [(renames.get(label, label), *rest) for label, *rest in loaded]
+    loaded = [(renames.get(label, label), env, steps, values)
+              for label, env, steps, values in loaded]  # fmt: skip
     if grid:
         curves, fig = _plot_grid(plt, args, tasks, loaded)
     else:
