@@ -181,7 +181,10 @@ class AlgoConfig:
     never trained (no gradient, no optimizer, no Polyak; saved in checkpoints); only f_k
     learns. The prior keeps the members apart where there is no data, so their disagreement
     (IDS's information term) does not vanish. The prior always runs in float32. 0: off (the
-    default); a remedy measured in issue 25."""
+    default). A remedy of issue 25, on MountainCarContinuous-v0: under the shared ensemble
+    target beta 3 and 10 collapsed like the default (one seed each, 15K); with the members
+    apart (bootstrap 0.5, own target) beta 3 kept the critics apart, yet did not solve its
+    seed 0 in 50K (docs/results/exploration/)."""
 
     # --- actor (SPEC §3) ------------------------------------------------------------------
     actor_q: Literal["own", "mean"] | None = None
