@@ -30,6 +30,9 @@ def test_run_task_names_dense_sparse_and_threshold_runs(tmp_path: Path) -> None:
     config["config"]["sparse_threshold"] = 1.5
     (dense / "config.json").write_text(json.dumps(config))
     assert run_task(dense) == ("Hopper-v5", "tau=1.5")
+    config["config"].update(sparse_threshold=None, action_cost=0.1)
+    (dense / "config.json").write_text(json.dumps(config))
+    assert run_task(dense) == ("Hopper-v5, action cost 0.1", "")
 
 
 def test_runs_of_several_tasks_get_the_figure_1_grid(tmp_path: Path) -> None:

@@ -13,7 +13,7 @@ import tyro
 from idsrl.errors import ConfigError
 from idsrl.experiments.table import TableArgs, build_table, run_table
 from idsrl.experiments.table_format import format_step
-from idsrl.experiments.table_runs import find_runs, task_name
+from idsrl.experiments.table_runs import find_runs, task_name, task_title
 
 SPARSE = "Hopper-v5-sparse0.9"
 
@@ -168,6 +168,12 @@ def test_tasks_dense_first_then_by_name(tmp_path: Path) -> None:
 
 
 def test_task_names() -> None:
+    cost = {"env": "dm_control/cartpole-swingup_sparse-v0", "sparsity": None,
+            "sparse_threshold": None, "action_cost": 0.1}  # fmt: skip
+    assert task_name(cost) == "dm_control/cartpole-swingup_sparse-v0-cost0.1"
+    assert task_title(cost) == "dense dm_control/cartpole-swingup_sparse-v0, action cost 0.1"
+    assert task_name({**cost, "action_cost": 0.0}) == "dm_control/cartpole-swingup_sparse-v0"
+    assert task_title({**cost, "sparsity": 0.9}).endswith("(0.9), action cost 0.1")
     assert task_name({"env": "Hopper-v5", "sparsity": None, "sparse_threshold": None}) == (
         "Hopper-v5"
     )

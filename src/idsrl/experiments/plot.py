@@ -124,11 +124,14 @@ def run_task(run_dir: Path) -> tuple[str, str]:
     if not config_file.is_file():
         return "?", ""
     config = json.loads(config_file.read_text())["config"]
+    env = str(config["env"])
+    if config.get("action_cost"):  # a task of its own: the env with --action-cost c
+        env += f", action cost {config['action_cost']:g}"
     if config.get("sparsity"):
-        return config["env"], f"{config['sparsity']:g}"
+        return env, f"{config['sparsity']:g}"
     if config.get("sparse_threshold") is not None:
-        return config["env"], f"tau={config['sparse_threshold']:g}"
-    return config["env"], ""
+        return env, f"tau={config['sparse_threshold']:g}"
+    return env, ""
 
 
 def task_title(env: str, sparsity: str) -> str:

@@ -38,31 +38,41 @@ class TableRun:
     """The first evaluation step at or above the threshold (None: never)."""
 
 
+def _cost(config: dict[str, object]) -> float:
+    """The run's ``--action-cost`` (0 for none, and for runs from before the option)."""
+    cost = config.get("action_cost")
+    return float(cost) if isinstance(cost, (int, float)) else 0.0
+
+
 def task_name(config: dict[str, object]) -> str:
-    """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-tau<threshold>``."""
+    """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-tau<threshold>``, with
+    ``-cost<c>`` after it for a run with an action cost."""
     env = str(config["env"])
+    cost = f"-cost{_cost(config):g}" if _cost(config) else ""
     sparsity = config.get("sparsity")
     if isinstance(sparsity, (int, float)) and sparsity:
-        return f"{env}-sparse{sparsity:g}"
+        return f"{env}-sparse{sparsity:g}{cost}"
     threshold = config.get("sparse_threshold")
     if isinstance(threshold, (int, float)):
-        return f"{env}-tau{threshold:.4g}"
+        return f"{env}-tau{threshold:.4g}{cost}"
     if threshold is not None:
-        return f"{env}-tau{threshold}"
-    return env
+        return f"{env}-tau{threshold}{cost}"
+    return env + cost
 
 
 def task_title(config: dict[str, object]) -> str:
     """A task as a column of ``--layout final`` names it: ``dense Hopper-v5``, ``sparse
-    Hopper-v5 (0.9)``, ``sparse Hopper-v5 (tau 2.096)``."""
+    Hopper-v5 (0.9)``, ``sparse Hopper-v5 (tau 2.096)``, with ``, action cost c`` after it
+    for a run with an action cost."""
     env = str(config["env"])
+    cost = f", action cost {_cost(config):g}" if _cost(config) else ""
     sparsity = config.get("sparsity")
     if isinstance(sparsity, (int, float)) and sparsity:
-        return f"sparse {env} ({sparsity:g})"
+        return f"sparse {env} ({sparsity:g}){cost}"
     threshold = config.get("sparse_threshold")
     if isinstance(threshold, (int, float)):
-        return f"sparse {env} (tau {threshold:.4g})"
-    return f"dense {env}"
+        return f"sparse {env} (tau {threshold:.4g}){cost}"
+    return f"dense {env}{cost}"
 
 
 def find_runs(paths: list[Path]) -> list[Path]:
