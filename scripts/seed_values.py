@@ -5,7 +5,8 @@
         --steps 10000 100000 --columns pick_sigma_share utd --digits 2
 
 One row per task (a directory of ``seed<k>/`` runs, named by ``--task NAME DIR``) and step,
-one column per metrics.csv column; a cell is the runs' values at that step in seed order,
+one column per metrics.csv column (a task none of whose runs logged a step has no row
+there); a cell is the runs' values at that step in seed order,
 joined by `` / `` (``—`` for a run without that step or with NaN there). No mean and no
 spread: the values as logged.
 """
@@ -66,6 +67,7 @@ def main() -> None:
     print(f"| task | step | {' | '.join(headers)} |")
     print("|---|---" + "|---:" * len(headers) + "|")
     seeds: set[str] = set()
+    logged: set[int] = set()
     for name, directory in args.task:
         runs = sorted((p for p in Path(directory).glob("seed*")
                        if (p / "metrics.csv").is_file()), key=seed_number)  # fmt: skip
@@ -73,13 +75,16 @@ def main() -> None:
             raise SystemExit(f"{directory} holds no seed<k>/metrics.csv")
         seeds.add(" / ".join(str(seed_number(r)) for r in runs))
         tables = [read_rows(r) for r in runs]
+        logged.update(step for rows in tables for step in rows)
         for step in args.steps:
             if not any(step in rows for rows in tables):
-                raise SystemExit(f"no run of {directory} logged step {step}")
+                continue  # this task stopped earlier: no row (a step no task has is an error)
             label = f"{step // 1000}K" if step % 1000 == 0 else str(step)
             cells = [" / ".join(value(rows, step, c, args.digits, args.sig) for rows in tables)
                      for c in args.columns]  # fmt: skip
             print(f"| {name} | {label} | {' | '.join(cells)} |")
+    if missing := sorted(set(args.steps) - logged):
+        raise SystemExit(f"no run logged step {missing[0]}")
     print()
     print(f"Each cell: the value of seeds {' and '.join(sorted(seeds))} in their metrics.csv "
           "row of that step.")  # fmt: skip

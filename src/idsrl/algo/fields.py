@@ -195,7 +195,9 @@ class AlgoConfig:
     1/E), so the actors propose the actions the critics disagree on and IDS has candidates
     to direct; the gradient reaches the action through sigma too. It costs every critic at
     every member's actions in the actor update (as actor_q='mean' does). 0: off (the
-    default, the paper's actors); a remedy of issue 25, not yet measured."""
+    default, the paper's actors). A remedy of issue 25: over members apart with priors on
+    MountainCarContinuous-v0, kappa 1 (to 12.5K) and 10 (to 10K) left the actors as they
+    were without it (docs/results/exploration-probes/)."""
 
     # --- exploration (SPEC §2, §5) --------------------------------------------------------
     explore: Literal["ids", "ucb", "sample"] | None = None
