@@ -47,17 +47,15 @@ def _cost(config: dict[str, object]) -> float:
 def task_name(config: dict[str, object]) -> str:
     """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-tau<threshold>``, with
     ``-cost<c>`` after it for a run with an action cost."""
-    env = str(config["env"])
-    cost = f"-cost{_cost(config):g}" if _cost(config) else ""
-    sparsity = config.get("sparsity")
+    name = str(config["env"])
+    sparsity, threshold = config.get("sparsity"), config.get("sparse_threshold")
     if isinstance(sparsity, (int, float)) and sparsity:
-        return f"{env}-sparse{sparsity:g}{cost}"
-    threshold = config.get("sparse_threshold")
-    if isinstance(threshold, (int, float)):
-        return f"{env}-tau{threshold:.4g}{cost}"
-    if threshold is not None:
-        return f"{env}-tau{threshold}{cost}"
-    return env + cost
+        name += f"-sparse{sparsity:g}"
+    elif isinstance(threshold, (int, float)):
+        name += f"-tau{threshold:.4g}"
+    elif threshold is not None:
+        name += f"-tau{threshold}"
+    return name + (f"-cost{_cost(config):g}" if _cost(config) else "")
 
 
 def task_title(config: dict[str, object]) -> str:
@@ -65,14 +63,14 @@ def task_title(config: dict[str, object]) -> str:
     Hopper-v5 (0.9)``, ``sparse Hopper-v5 (tau 2.096)``, with ``, action cost c`` after it
     for a run with an action cost."""
     env = str(config["env"])
-    cost = f", action cost {_cost(config):g}" if _cost(config) else ""
-    sparsity = config.get("sparsity")
+    sparsity, threshold = config.get("sparsity"), config.get("sparse_threshold")
     if isinstance(sparsity, (int, float)) and sparsity:
-        return f"sparse {env} ({sparsity:g}){cost}"
-    threshold = config.get("sparse_threshold")
-    if isinstance(threshold, (int, float)):
-        return f"sparse {env} (tau {threshold:.4g}){cost}"
-    return f"dense {env}{cost}"
+        title = f"sparse {env} ({sparsity:g})"
+    elif isinstance(threshold, (int, float)):
+        title = f"sparse {env} (tau {threshold:.4g})"
+    else:
+        title = f"dense {env}"
+    return title + (f", action cost {_cost(config):g}" if _cost(config) else "")
 
 
 def find_runs(paths: list[Path]) -> list[Path]:
