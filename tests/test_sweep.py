@@ -221,11 +221,22 @@ def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path)
     assert names[:4] == ["Hopper-v5/ids/seed0", "Hopper-v5/sac/seed0",
                          "Hopper-v5-sparse0.9/ids/seed0",
                          "Hopper-v5-sparse0.9/sac/seed0"]  # fmt: skip
-    assert names[4] == "Hopper-v5/ids/seed1" and len(configs) == 12 + 3 + 12 + 6
-    # ... then the SB3 reference on dense Hopper, sunrise and ids-fixed, sparse Walker2d.
+    assert names[4] == "Hopper-v5/ids/seed1"
+    assert len(configs) == 12 + 3 + 12 + 6 + 18 + 6 + 3 + 12
+    # ... then the SB3 reference on dense Hopper, sunrise and ids-fixed, sparse Walker2d ...
     assert names[12:15] == [f"Hopper-v5/sb3-sac/seed{k}" for k in range(3)]
     assert {n.split("/")[1] for n in names[15:27]} == {"sunrise", "ids-fixed"}
-    assert {n.split("/")[0] for n in names[27:]} == {"Walker2d-v5-sparse0.9"}
+    assert {n.split("/")[0] for n in names[27:33]} == {"Walker2d-v5-sparse0.9"}
+    # ... then the rest of Figure 1: dense Walker2d and Ant (ids, sac, sunrise), ids-fixed
+    # there, sunrise on sparse Walker2d, and every algorithm on sparse Ant.
+    cells = [tuple(n.split("/")[:2]) for n in names]
+    assert set(cells[33:51]) == {(task, algo) for task in ("Walker2d-v5", "Ant-v5")
+                                 for algo in ("ids", "sac", "sunrise")}  # fmt: skip
+    assert set(cells[51:57]) == {("Walker2d-v5", "ids-fixed"), ("Ant-v5", "ids-fixed")}
+    assert set(cells[57:60]) == {("Walker2d-v5-sparse0.9", "sunrise")}
+    assert set(cells[60:]) == {("Ant-v5-sparse0.9", a) for a in
+                               ("ids", "sac", "sunrise", "ids-fixed")}  # fmt: skip
+    assert len(set(names)) == len(names)  # no run twice
     sb3 = configs[12]
     assert sb3.algo == "sac" and external_algo(sb3) == "sb3-sac"
     assert external_algo(configs[0]) is None
@@ -234,6 +245,20 @@ def test_study_preset_runs_stage_by_stage_with_the_sb3_reference(tmp_path: Path)
     }
     # Every algorithm of the comparison in one precision, float32 (SB3's).
     assert {c.matmul_dtype for c in configs} == {"float32"}
+
+
+def test_ablations_preset_varies_members_and_bootstrap_around_the_ids_preset(
+    tmp_path: Path,
+) -> None:
+    configs = expand(SweepArgs(out=tmp_path, preset="ablations"))
+    arms = {str(c.out.relative_to(tmp_path)).split("/")[0]: (c.num_members, c.bootstrap_prob)
+            for c in configs if c.out is not None}  # fmt: skip
+    assert arms == {"default": (8, 1.0), "N4": (4, 1.0), "N16": (16, 1.0),
+                    "beta0.5": (8, 0.5), "beta0.8": (8, 0.8)}  # fmt: skip
+    assert len(configs) == 5 * 3
+    assert {(c.algo, c.env, c.sparsity, c.steps, c.utd) for c in configs} == {
+        ("ids", "Hopper-v5", None, 50_000, "dynamic")
+    }
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))

@@ -413,3 +413,18 @@ def test_final_layout_counts_solved_runs_and_their_median_step(tmp_path: Path) -
 def test_no_solved_column_without_a_threshold(grid: Path) -> None:
     table = build_table(TableArgs(runs=[grid], layout="final", digits=0))
     assert "solved" not in table.splitlines()[0] and "Solved:" not in table
+
+
+def test_divide_by_scales_every_value_and_says_so(grid: Path) -> None:
+    # ids dense ends at 200, 210, 220; divided by 10: 20, 21, 22 (mean 21, std 1).
+    table = build_table(TableArgs(runs=[grid / "Hopper-v5"], layout="final", digits=1,
+                                  divide_by=10))  # fmt: skip
+    assert table.splitlines()[2] == "| ids | 21.0 ± 1.0 (20.0, 21.0, 22.0) |"
+    assert "each run's final eval_return_mean / 10 (its last" in table
+    steps = build_table(TableArgs(runs=[grid / "Hopper-v5"], steps=(50_000,), auc=True,
+                                  divide_by=2))  # fmt: skip
+    # ids at 50K: 100, 110, 120 -> 50, 55, 60; AUC 135 + 10 per seed -> 67.5 ± 5.
+    assert steps.splitlines()[2] == "| ids | 55.0 ± 5.0 (n=3) | 67.5 ± 5.0 (n=3) |"
+    for bad in (0.0, -60.0, float("nan")):
+        with pytest.raises(ConfigError, match="--divide-by must be a positive number"):
+            build_table(TableArgs(runs=[grid], divide_by=bad))

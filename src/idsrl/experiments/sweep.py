@@ -14,9 +14,15 @@ on sparse Hopper, docs/results/sensitivity/README.md).
 order: (1) ids and sac on Hopper-v5 dense and sparse (0.9), with Stable-Baselines3's SAC on
 dense Hopper as the external reference of the sac preset (``sb3-sac``,
 :mod:`idsrl.experiments.sb3_reference`); (2) sunrise and ids-fixed on the same tasks; (3) ids
-and sac on sparse Walker2d-v5; three seeds, 100K steps. ``--results DIR`` copies every finished
+and sac on sparse Walker2d-v5; then the rest of the paper's Figure 1: (4) ids, sac and sunrise
+on dense Walker2d-v5 and Ant-v5; (5) ids-fixed on both, sunrise on sparse Walker2d; (6) every
+algorithm on sparse Ant-v5 (0.9); three seeds, 100K steps. ``--results DIR`` copies every finished
 run's config.json and metrics.csv to ``DIR`` (the results tree kept in git) and counts a run
 finished there as done, so a study runs in parts over several sittings.
+
+``--preset ablations`` is the paper's claims (d) and (e) on dense Hopper-v5 at 50K steps:
+ids with N in {4, 8, 16} members and bootstrap proportion beta in {0.5, 0.8, 1}, one variant
+from the preset (N = 8, beta = 1) at a time, three seeds.
 
 Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
 cut off part-way leaves every cell with fewer seeds rather than some cells with none.
@@ -82,7 +88,29 @@ PRESETS: dict[str, dict[str, Any]] = {
             dict(algos=["sb3-sac"], envs=["Hopper-v5"], sparsities=[0.0]),
             dict(algos=["sunrise", "ids-fixed"], envs=["Hopper-v5"], sparsities=[0.0, 0.9]),
             dict(algos=["ids", "sac"], envs=["Walker2d-v5"], sparsities=[0.9]),
+            # The rest of the paper's Figure 1 (issue 27): dense Walker2d and Ant ...
+            dict(algos=["ids", "sac", "sunrise"], envs=["Walker2d-v5", "Ant-v5"], sparsities=[0.0]),
+            # ... the dynamic UTD there (ids-fixed) and sunrise on sparse Walker2d ...
+            dict(algos=["ids-fixed"], envs=["Walker2d-v5", "Ant-v5"], sparsities=[0.0]),
+            dict(algos=["sunrise"], envs=["Walker2d-v5"], sparsities=[0.9]),
+            # ... and sparse Ant, every algorithm.
+            dict(algos=["ids", "sac", "sunrise", "ids-fixed"], envs=["Ant-v5"], sparsities=[0.9]),
         ],
+    ),
+    "ablations": dict(
+        algos=["ids"],
+        envs=["Hopper-v5"],
+        sparsities=[0.0],
+        seeds=[0, 1, 2],
+        steps=50_000,
+        overrides=dict(_STUDY_50K, matmul_dtype="float32"),
+        # The paper's claims (d), ensemble size, and (e), bootstrap proportion, around the
+        # ids preset's N = 8 and beta = 1 ('default').
+        variants={
+            "default": {},
+            **{f"N{n}": {"num_members": n} for n in (4, 16)},
+            **{f"beta{b:g}": {"bootstrap_prob": b} for b in (0.5, 0.8)},
+        },
     ),
 }
 
@@ -93,7 +121,7 @@ class SweepArgs:
 
     out: Path = Path("runs/sweep")
     """Root directory; each run goes to OUT/<env>[-sparse<s>]/<algo>/seed<k>."""
-    preset: Literal["figure1", "sensitivity-eta", "study"] | None = None
+    preset: Literal["figure1", "sensitivity-eta", "study", "ablations"] | None = None
     """A named grid (its values replace algos, envs, sparsities, seeds and steps; its
     overrides and variants apply under --overrides and --variants; 'study' is a list of
     grids, run stage by stage)."""

@@ -107,6 +107,9 @@ class TableArgs:
     with --layout runs, every logged step). Not for --layout final."""
     metric: str = "eval_return_mean"
     """metrics.csv column to report (e.g. eval_dense_return_mean)."""
+    divide_by: float = 1.0
+    """Divide every value of the metric by this before printing (e.g. 60 with --metric
+    wall_time: minutes); the footnote says so."""
     also: str | None = None
     """--layout runs: a second metrics.csv column shown in brackets after each value (e.g.
     eval_dense_return_mean beside a sparse run's return)."""
@@ -164,8 +167,13 @@ def build_table(args: TableArgs) -> str:
         raise ConfigError("--also is for --layout runs")
     if args.steps and args.layout == "final":
         raise ConfigError("--layout final reports each run's last evaluation: drop --steps")
+    if not (math.isfinite(args.divide_by) and args.divide_by > 0):
+        raise ConfigError(f"--divide-by must be a positive number, got {args.divide_by}")
     group_by = tuple(args.group_by)
     runs = [read_table_run(p, args.metric, group_by, args.also) for p in find_runs(list(args.runs))]
+    if args.divide_by != 1.0:
+        for run in runs:
+            run.curve = {step: value / args.divide_by for step, value in run.curve.items()}
     requested = sorted(set(args.steps))
     for step in requested:
         if not any(step in run.curve for run in runs):
@@ -192,6 +200,11 @@ def build_table(args: TableArgs) -> str:
         return "\n".join(table) + "\n"
     # A blank line between footnotes: Markdown would join adjacent lines into one paragraph.
     return "\n".join(table) + "\n\n" + "\n\n".join(notes) + "\n"
+
+
+def _metric_name(args: TableArgs) -> str:
+    """The metric as the footnotes name it: ``wall_time / 60`` under ``--divide-by 60``."""
+    return args.metric if args.divide_by == 1.0 else f"{args.metric} / {args.divide_by:g}"
 
 
 def _tasks(runs: list[TableRun]) -> list[str]:
@@ -277,7 +290,7 @@ def _final_notes(args: TableArgs, final_steps: set[int], thresholds: set[str]) -
         else "at steps " + ", ".join(format_step(s) for s in sorted(final_steps))
     )
     notes = [
-        f"Cells: each run's final {args.metric} (its last evaluation, {at}), mean ± std "
+        f"Cells: each run's final {_metric_name(args)} (its last evaluation, {at}), mean ± std "
         "over the runs of each row and task, then each run's value in seed order; "
         f"{SPREAD_NOTE}."
     ]
@@ -323,7 +336,7 @@ def _step_columns(
 def _step_notes(args: TableArgs, uneven: list[str]) -> list[str]:
     """The footnotes of ``--layout steps``."""
     notes = [
-        f"Cells: mean ± std (n=runs) of {args.metric} over the runs of each row and task; "
+        f"Cells: mean ± std (n=runs) of {_metric_name(args)} over the runs of each row and task; "
         f"{SPREAD_NOTE}."
     ]
     if args.auc:
@@ -367,7 +380,7 @@ def _runs_layout(
         columns.append(row)
     also = f" ({args.also} in brackets)" if args.also is not None else ""
     where = "" if len(tasks) > 1 else f" on {tasks[0]}"
-    notes = [f"Cells: each run's {args.metric}{also}{where} at each evaluation step."]
+    notes = [f"Cells: each run's {_metric_name(args)}{also}{where} at each evaluation step."]
     return header, len(labels), columns, notes
 
 
