@@ -59,6 +59,8 @@ def test_update_and_acting_flops_by_hand() -> None:
     # acting: 2 actors * 48 + 2 critics at K = 2 candidates * 40.
     assert acting_flops(TINY) == 96 + 160
     assert acting_flops(Shapes(**{**TINY.__dict__, "explore": "sample"})) == 96
+    # 3 uniform candidates: the 2 critics judge 2 + 3 candidates.
+    assert acting_flops(Shapes(**{**TINY.__dict__, "uniform_candidates": 3})) == 96 + 400
     assert env_step_flops(TINY, 1.5) == pytest.approx(1.5 * 1296 + 1248 + 256)
 
 

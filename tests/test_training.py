@@ -26,12 +26,12 @@ STEPS, STARTS = 300, 100
 # The acting diagnostics that do not apply to an algorithm's preset: NaN in every row.
 IDS_ONLY = {"ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all"}
 NOT_APPLYING = {
-    "ids": {"ids_scale"},  # --ids-scale none
-    "ids-fixed": {"ids_scale"},
+    "ids": {"ids_scale", "pick_uniform_share"},  # --ids-scale none, no uniform candidates
+    "ids-fixed": {"ids_scale", "pick_uniform_share"},
     "sac": {"member_spread", *CHOICE_FIELDS},  # N = 1, no candidates to choose from
     "sac-pink": {"member_spread", *CHOICE_FIELDS},
     "redq": {"member_spread", *CHOICE_FIELDS},
-    "sunrise": {*IDS_ONLY, "ids_scale"},
+    "sunrise": {*IDS_ONLY, "ids_scale", "pick_uniform_share"},
 }
 
 

@@ -22,7 +22,7 @@ class _Proposals:
     """The members' policies at every seed's observation and the candidates sampled from
     them (S seeds, N members each, k samples per member)."""
 
-    actions: Tensor  # [S, N * k, A], member-major
+    actions: Tensor  # [S, N * k (+ M uniform), A], member-major
     pre_tanh: Tensor  # [S * N, k, A]
     mean: Tensor  # [S * N, 1, A]
     log_std: Tensor  # [S * N, 1, A]
@@ -58,6 +58,14 @@ def _candidates(
     pre_tanh = mean + log_std.exp() * noise
     actions = torch.tanh(pre_tanh).reshape(obs.shape[0], -1, learner.act_dim)
     return _Proposals(actions, pre_tanh, mean, log_std)
+
+
+def _uniform(learner: EnsembleLearner, m: int) -> Tensor:
+    """``m`` actions uniform in ``[-1, 1]^A`` for every seed, each from its own generator:
+    ``[S, m, A]`` (``--uniform-candidates``)."""
+    draws = [torch.rand((m, learner.act_dim), generator=g, device=learner.device)
+             for g in learner.generators]  # fmt: skip
+    return torch.stack(draws) * 2.0 - 1.0
 
 
 def _critic_values(learner: EnsembleLearner, obs: Tensor, actions: Tensor) -> Tensor:
@@ -113,6 +121,8 @@ def explore_actions(
         chosen = members
     elif c.explore == "ids":
         props = _candidates(learner, obs, c.candidates_per_actor, noise)
+        if c.uniform_candidates:
+            props.actions = torch.cat([props.actions, _uniform(learner, c.uniform_candidates)], 1)
         q = _critic_values(learner, obs, props.actions)
         for i in range(seeds):
             mu, var = fm.ensemble_mean_var(q[i], dim=0)
@@ -125,8 +135,9 @@ def explore_actions(
             chosen.append(fm.information_ratio(delta, info, c.ids_eta).argmin())
             if training:
                 s = scale if isinstance(scale, Tensor) else None
+                first_uniform = learner.n * c.candidates_per_actor if c.uniform_candidates else None
                 _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i],
-                               c.ids_lambda, (delta, info), s)  # fmt: skip
+                               c.ids_lambda, (delta, info), s, first_uniform)  # fmt: skip
     elif c.explore == "ucb":
         props = _candidates(learner, obs, 1, noise)
         q = _critic_values(learner, obs, props.actions)
@@ -171,11 +182,13 @@ def _record_choice(
     lam: float,
     ids_terms: tuple[Tensor, Tensor] | None = None,
     scale: Tensor | None = None,
+    first_uniform: int | None = None,
 ) -> None:
     """What one IDS or UCB step chose among its candidates (``acting_stats.CHOICE_FIELDS``):
     ``mu`` and ``var`` of eq. 3 ``[K]``, the pick, the rule's lambda; for IDS (weight
     ``eta``) its ``Delta`` and ``I`` of every candidate (in units of s under ``--ids-scale
-    sigma``) and that s."""
+    sigma``), that s, and whether the pick was a uniform candidate (those from index
+    ``first_uniform`` on, under ``--uniform-candidates``)."""
     sigma = var.sqrt()
     values = [
         fm.picks_a_maximum(mu - lam * sigma, chosen),
@@ -189,6 +202,8 @@ def _record_choice(
         values += [d2[chosen], d2.mean(), eta_info[chosen], eta_info.mean()]
     if scale is not None:
         values.append(scale)
+    if first_uniform is not None:
+        values.append((chosen >= first_uniform).to(mu.dtype))
     stats.add_choice(torch.stack(values))
 
 

@@ -24,10 +24,12 @@ from idsrl.core import formulas as fm
 #: ``member_spread`` (last) applies only where N > 1.
 POLICY_FIELDS = ("policy_entropy", "policy_std", "action_abs", "member_spread")
 #: Averaged over the window's IDS or UCB steps. The first five apply to both rules, the
-#: ``ids_`` ones to IDS only, and ``ids_scale`` (last) only under ``--ids-scale sigma``.
+#: ``ids_`` ones to IDS only, ``ids_scale`` only under ``--ids-scale sigma`` and
+#: ``pick_uniform_share`` only under ``--uniform-candidates M`` (M > 0).
 CHOICE_FIELDS = (
     "pick_lcb_share", "pick_sigma_share", "pick_mean_share", "cand_sigma", "cand_abs_mu",
     "ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all", "ids_scale",
+    "pick_uniform_share",
 )  # fmt: skip
 #: The steps each group averages over, also columns of metrics.csv.
 COUNTS = ("policy_steps", "choice_steps")
@@ -40,15 +42,19 @@ WEIGHT_OF = {
 }
 
 
-def _applying(config: Config) -> tuple[int, int]:
-    """How many leading fields of each group apply to this config (the rest are NaN)."""
+def _applying(config: Config) -> tuple[int, tuple[str, ...]]:
+    """How many leading :data:`POLICY_FIELDS` apply to this config, and which
+    :data:`CHOICE_FIELDS`, in their order (the others are NaN)."""
     policy = len(POLICY_FIELDS) - (1 if config.num_members == 1 else 0)
     if config.explore == "ids":
-        choice = len(CHOICE_FIELDS) - (0 if config.ids_scale == "sigma" else 1)
+        absent = {"ids_scale"} if config.ids_scale != "sigma" else set()
+        if config.uniform_candidates == 0:
+            absent.add("pick_uniform_share")
+        choice = tuple(name for name in CHOICE_FIELDS if name not in absent)
     elif config.explore == "ucb":
-        choice = 5
+        choice = CHOICE_FIELDS[:5]
     else:
-        choice = 0
+        choice = ()
     return policy, choice
 
 
@@ -56,7 +62,8 @@ class ActingStats:
     """Running sums of the behaviour steps' diagnostics, on the device, with host counts."""
 
     def __init__(self, config: Config, device: torch.device) -> None:
-        self.policy_len, self.choice_len = _applying(config)
+        self.policy_len, self.choice_names = _applying(config)
+        self.choice_len = len(self.choice_names)
         self.policy = torch.zeros(self.policy_len, device=device)
         self.choice = torch.zeros(self.choice_len, device=device)
         self.policy_steps = 0
@@ -83,12 +90,13 @@ class ActingStats:
         NaN where a field does not apply or no step was taken, and the two counts."""
         out: dict[str, float] = {"policy_steps": float(self.policy_steps),
                                  "choice_steps": float(self.choice_steps)}  # fmt: skip
-        groups = ((POLICY_FIELDS, sums[: self.policy_len], self.policy_steps),
-                  (CHOICE_FIELDS, sums[self.policy_len :], self.choice_steps))  # fmt: skip
-        for names, values, steps in groups:
-            for i, name in enumerate(names):
-                applies = i < len(values) and steps > 0
-                out[name] = values[i] / steps if applies else math.nan
+        policy = dict(zip(POLICY_FIELDS, sums[: self.policy_len], strict=False))
+        choice = dict(zip(self.choice_names, sums[self.policy_len :], strict=True))
+        for names, values, steps in ((POLICY_FIELDS, policy, self.policy_steps),
+                                     (CHOICE_FIELDS, choice, self.choice_steps)):  # fmt: skip
+            for name in names:
+                applies = name in values and steps > 0
+                out[name] = values[name] / steps if applies else math.nan
         return out
 
     def state_dict(self) -> dict[str, Any]:

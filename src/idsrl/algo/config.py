@@ -174,6 +174,10 @@ def _validate_algorithm(c: Config) -> None:
     )
     need(c.candidates_per_actor >= 1, f"candidates_per_actor (k) must be >= 1, got "
          f"{c.candidates_per_actor}")  # fmt: skip
+    need(c.uniform_candidates >= 0, f"uniform_candidates (M) must be >= 0, got "
+         f"{c.uniform_candidates}")  # fmt: skip
+    need(c.uniform_candidates == 0 or c.explore == "ids", "uniform_candidates adds "
+         f"candidates to the IDS rule; explore={c.explore!r} has none: set it to 0")  # fmt: skip
     need(c.ids_lambda >= 0, f"ids_lambda must be >= 0, got {c.ids_lambda}")
     need(c.ids_eta >= 0, f"ids_eta must be >= 0, got {c.ids_eta}")
     need(c.ucb_lambda >= 0, f"ucb_lambda must be >= 0, got {c.ucb_lambda}")

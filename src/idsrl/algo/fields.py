@@ -221,6 +221,13 @@ class AlgoConfig:
     candidates_per_actor: int = 1
     """k: actions each actor proposes per step (K = k*N candidates). 1: k = 4 did worse on
     sparse Hopper-v5 at eta 10 (docs/results/sensitivity/)."""
+    uniform_candidates: int = 0
+    """M: actions drawn uniformly from the action box at every IDS step, added to the K
+    candidates of the actors (the rule picks among K + M; the critics judge every one),
+    from the seed's 'noise' stream after the actors' draws. The actors only propose near
+    their own policies, so once those collapse IDS has nothing far to choose; uniform
+    candidates let the information term reach any action. metrics.csv:
+    pick_uniform_share. 0: off (the default, the paper's rule). IDS only."""
     ids_lambda: float = 0.1
     """lambda of the regret surrogate (eq. 4). 0.1: lambda = 1 made the rule conservative and
     did worse on sparse Hopper-v5 at eta 10 (2 seeds, docs/results/sensitivity/)."""

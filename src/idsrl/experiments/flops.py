@@ -67,6 +67,8 @@ class Shapes:
     candidates_per_actor: int = 1
     actor_optimism: float = 0.0
     """kappa > 0 evaluates every critic at every member's actions, as actor_q='mean' does."""
+    uniform_candidates: int = 0
+    """M uniform candidates the ids rule judges beside the actors' K."""
 
     @classmethod
     def of(cls, config: Config, obs_dim: int, act_dim: int) -> Shapes:
@@ -75,7 +77,8 @@ class Shapes:
         assert c.target_subset is not None and c.actor_q is not None and c.explore is not None
         return cls(obs_dim, act_dim, tuple(c.hidden_sizes), c.batch_size, c.num_members,
                    c.critics_per_member, c.target_subset, c.actor_q, c.explore,
-                   c.candidates_per_actor, c.actor_optimism)  # fmt: skip
+                   c.candidates_per_actor, c.actor_optimism,
+                   c.uniform_candidates)  # fmt: skip
 
     @property
     def critics(self) -> int:
@@ -130,12 +133,16 @@ def acting_flops(s: Shapes) -> int:
     """One behaviour action (``acting.explore_action``) for one observation.
 
     Every rule runs all N actors once; ``ids`` then evaluates all E critics at the K = k*N
-    candidates, ``ucb`` at the N candidates, ``sample`` evaluates no critic.
+    candidates and the M uniform ones, ``ucb`` at the N candidates, ``sample`` evaluates no
+    critic.
     """
     actors = mlp_forward_flops(s.actor_sizes, s.members)
     if s.explore == "sample":
         return actors
-    k = s.members * (s.candidates_per_actor if s.explore == "ids" else 1)
+    if s.explore == "ids":
+        k = s.members * s.candidates_per_actor + s.uniform_candidates
+    else:
+        k = s.members
     return actors + mlp_forward_flops(s.critic_sizes, s.critics * k)
 
 
