@@ -68,6 +68,12 @@ def _uniform(learner: EnsembleLearner, m: int) -> Tensor:
     return torch.stack(draws) * 2.0 - 1.0
 
 
+def _with_uniform(actions: Tensor, uniform: Tensor) -> Tensor:
+    """The actors' candidates ``[S, K, A]`` and the uniform ones ``[S, M, A]``, in the
+    actors' dtype: ``[S, K + M, A]``."""
+    return torch.cat([actions, uniform.to(actions.dtype)], 1)
+
+
 def _critic_values(learner: EnsembleLearner, obs: Tensor, actions: Tensor) -> Tensor:
     """Every online critic of a seed at that seed's actions ``[S, K, A]``: ``[S, E, K]``."""
     seeds, k, _ = actions.shape
@@ -122,7 +128,7 @@ def explore_actions(
     elif c.explore == "ids":
         props = _candidates(learner, obs, c.candidates_per_actor, noise)
         if c.uniform_candidates:
-            props.actions = torch.cat([props.actions, _uniform(learner, c.uniform_candidates)], 1)
+            props.actions = _with_uniform(props.actions, _uniform(learner, c.uniform_candidates))
         q = _critic_values(learner, obs, props.actions)
         for i in range(seeds):
             mu, var = fm.ensemble_mean_var(q[i], dim=0)

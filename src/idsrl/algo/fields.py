@@ -167,7 +167,11 @@ class AlgoConfig:
     # --- critic target (SPEC §3, §5) ------------------------------------------------------
     target_pool: Literal["ensemble", "own"] | None = None
     """'ensemble': min over a random subset of all members' target critics (IDS, SPEC §3);
-    'own': min over a random subset of the member's own critics (SAC twin-min, REDQ, SUNRISE)."""
+    'own': min over a random subset of the member's own critics (SAC twin-min, REDQ, SUNRISE).
+    A remedy of issue 25 for ids: 'own' with target_subset 1 and bootstrap_prob 0.5 keeps
+    the members apart on MountainCarContinuous-v0 (the information term then decides about
+    half the picks), but did not solve its seed 0 in 50K steps (docs/results/exploration/),
+    so the ids preset keeps 'ensemble'."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
