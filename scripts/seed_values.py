@@ -7,7 +7,8 @@
 One row per task (a directory of ``seed<k>/`` runs, named by ``--task NAME DIR``) and step,
 one column per metrics.csv column (a task none of whose runs logged a step has no row
 there); a cell is the runs' values at that step in seed order,
-joined by `` / `` (``—`` for a run without that step or with NaN there). No mean and no
+joined by `` / `` (``—`` for a run without that step, with NaN there, or without the column,
+which an option added after the run writes; a column no run has is an error). No mean and no
 spread: the values as logged.
 """
 
@@ -37,7 +38,7 @@ def value(rows: dict[int, dict[str, str]], step: int, column: str, digits: int, 
     if row is None:
         return "—"
     if column not in row:
-        raise SystemExit(f"metrics.csv has no column {column!r}")
+        return "—"  # a column added after this run (main() refuses one no run has)
     number = float(row[column])
     if not math.isfinite(number):
         return "—"
@@ -68,6 +69,7 @@ def main() -> None:
     print("|---|---" + "|---:" * len(headers) + "|")
     seeds: set[str] = set()
     logged: set[int] = set()
+    columns: set[str] = set()
     for name, directory in args.task:
         runs = sorted((p for p in Path(directory).glob("seed*")
                        if (p / "metrics.csv").is_file()), key=seed_number)  # fmt: skip
@@ -76,6 +78,7 @@ def main() -> None:
         seeds.add(" / ".join(str(seed_number(r)) for r in runs))
         tables = [read_rows(r) for r in runs]
         logged.update(step for rows in tables for step in rows)
+        columns.update(c for rows in tables for row in rows.values() for c in row)
         for step in args.steps:
             if not any(step in rows for rows in tables):
                 continue  # this task stopped earlier: no row (a step no task has is an error)
@@ -85,6 +88,8 @@ def main() -> None:
             print(f"| {name} | {label} | {' | '.join(cells)} |")
     if missing := sorted(set(args.steps) - logged):
         raise SystemExit(f"no run logged step {missing[0]}")
+    if unknown := [c for c in args.columns if c not in columns]:
+        raise SystemExit(f"no run's metrics.csv has a column {unknown[0]!r}")
     print()
     print(f"Each cell: the value of seeds {' and '.join(sorted(seeds))} in their metrics.csv "
           "row of that step.")  # fmt: skip
