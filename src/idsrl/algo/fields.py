@@ -232,10 +232,10 @@ class AlgoConfig:
     their own policies, so once those collapse IDS has nothing far to choose; uniform
     candidates let the information term reach any action. metrics.csv:
     pick_uniform_share. 0: off (the default, the paper's rule). IDS only. A remedy of issue
-    25: M = 8 over members apart with priors 3 on MountainCarContinuous-v0 (one seed, 20K
-    steps) picked a uniform candidate on at most the share a blind pick would, and left
-    the run as it was without them: the critics' disagreement varies with the state, not
-    the action (docs/results/exploration-probes/)."""
+    25: M = 8 over members apart with priors 3 on MountainCarContinuous-v0 (one seed, 30K
+    steps) picked a uniform candidate on at most the share a blind pick would and never
+    reached the flag: the critics' disagreement varies with the state, not the action
+    (docs/results/exploration-probes/)."""
     ids_lambda: float = 0.1
     """lambda of the regret surrogate (eq. 4). 0.1: lambda = 1 made the rule conservative and
     did worse on sparse Hopper-v5 at eta 10 (2 seeds, docs/results/sensitivity/)."""
