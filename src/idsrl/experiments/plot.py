@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from idsrl.errors import ConfigError
-from idsrl.experiments.table_format import rename_pairs
+from idsrl.experiments.table_format import cost_title, rename_pairs
 from idsrl.training.records import run_fields
 
 
@@ -124,9 +124,7 @@ def run_task(run_dir: Path) -> tuple[str, str]:
     if not config_file.is_file():
         return "?", ""
     config = json.loads(config_file.read_text())["config"]
-    env = str(config["env"])
-    if config.get("action_cost"):  # a task of its own: the env with --action-cost c
-        env += f", action cost {config['action_cost']:g}"
+    env = str(config["env"]) + cost_title(config)  # an action cost makes a task of its own
     if config.get("sparsity"):
         return env, f"{config['sparsity']:g}"
     if config.get("sparse_threshold") is not None:

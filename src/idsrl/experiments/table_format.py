@@ -81,3 +81,14 @@ def rename_pairs(pairs: tuple[str, ...]) -> dict[str, str]:
     if len(pairs) % 2:
         raise ConfigError(f"--rename takes OLD NEW pairs; got {len(pairs)} words")
     return dict(zip(pairs[::2], pairs[1::2], strict=True))
+
+
+def action_cost(config: dict[str, object]) -> float:
+    """A run config's ``--action-cost`` (0 for none, and for runs from before the option)."""
+    cost = config.get("action_cost")
+    return float(cost) if isinstance(cost, (int, float)) else 0.0
+
+
+def cost_title(config: dict[str, object]) -> str:
+    """``, action cost c`` for a run with an action cost (a task of its own), else ``''``."""
+    return f", action cost {action_cost(config):g}" if action_cost(config) else ""

@@ -15,6 +15,7 @@ from typing import Any
 from idsrl.envs.tasks import shipped_success_threshold
 from idsrl.errors import ConfigError
 from idsrl.experiments.plot import label_part, read_run
+from idsrl.experiments.table_format import action_cost, cost_title
 from idsrl.training.evaluation import solved_step
 from idsrl.training.records import run_fields
 
@@ -38,12 +39,6 @@ class TableRun:
     """The first evaluation step at or above the threshold (None: never)."""
 
 
-def _cost(config: dict[str, object]) -> float:
-    """The run's ``--action-cost`` (0 for none, and for runs from before the option)."""
-    cost = config.get("action_cost")
-    return float(cost) if isinstance(cost, (int, float)) else 0.0
-
-
 def task_name(config: dict[str, object]) -> str:
     """The task of a run config: ``env``, ``env-sparse<s>`` or ``env-tau<threshold>``, with
     ``-cost<c>`` after it for a run with an action cost."""
@@ -55,7 +50,7 @@ def task_name(config: dict[str, object]) -> str:
         name += f"-tau{threshold:.4g}"
     elif threshold is not None:
         name += f"-tau{threshold}"
-    return name + (f"-cost{_cost(config):g}" if _cost(config) else "")
+    return name + (f"-cost{action_cost(config):g}" if action_cost(config) else "")
 
 
 def task_title(config: dict[str, object]) -> str:
@@ -70,7 +65,7 @@ def task_title(config: dict[str, object]) -> str:
         title = f"sparse {env} (tau {threshold:.4g})"
     else:
         title = f"dense {env}"
-    return title + (f", action cost {_cost(config):g}" if _cost(config) else "")
+    return title + cost_title(config)
 
 
 def find_runs(paths: list[Path]) -> list[Path]:
