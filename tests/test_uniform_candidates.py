@@ -34,22 +34,29 @@ def make_learner(**changes: object) -> EnsembleLearner:
 
 @pytest.fixture
 def critic_values(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[list[list[float]]]]:
-    """The Q matrices acting sees, one per call, in order; the candidates each call got."""
+    """The Q matrices acting sees, one per call, in order of the calls."""
     queue: list[list[list[float]]] = []
-    seen: list[torch.Tensor] = []
-
-    def fake(learner: EnsembleLearner, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        seen.append(actions.clone())
-        return torch.tensor(queue.pop(0))[None]
-
-    monkeypatch.setattr(acting, "_critic_values", fake)
-    monkeypatch.setattr(acting, "seen", seen, raising=False)
+    monkeypatch.setattr(acting, "_critic_values", lambda *a: torch.tensor(queue.pop(0))[None])
     yield queue
     assert not queue, "not every Q matrix was used"
 
 
+@pytest.fixture
+def seen(monkeypatch: pytest.MonkeyPatch) -> list[torch.Tensor]:
+    """The candidates of every call of ``_critic_values`` (after ``critic_values``'s patch)."""
+    calls: list[torch.Tensor] = []
+    patched = acting._critic_values
+
+    def record(learner: EnsembleLearner, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        calls.append(actions.clone())
+        return patched(learner, obs, actions)
+
+    monkeypatch.setattr(acting, "_critic_values", record)
+    return calls
+
+
 def test_the_uniform_candidate_joins_the_actors_and_can_be_picked(
-    critic_values: list[list[list[float]]],
+    critic_values: list[list[list[float]]], seen: list[torch.Tensor]
 ) -> None:
     learner = make_learner()
     obs = torch.zeros(OBS)
@@ -63,7 +70,6 @@ def test_the_uniform_candidate_joins_the_actors_and_can_be_picked(
         actors = acting._candidates(learner, obs.view(1, 1, -1), 1).actions[0]
         uniform = acting._uniform(learner, 1)[0]
         expected.append(torch.cat([actors, uniform]))
-    seen = acting.seen  # type: ignore[attr-defined]
     for got, want in zip(seen, expected, strict=True):
         assert got.shape == (1, 3, ACT)
         torch.testing.assert_close(got[0], want, rtol=0, atol=0)
