@@ -314,7 +314,7 @@ def test_only_trains_the_runs_its_patterns_pick(
              "--overrides", OVERRIDES.replace('"learning_starts": 40', '"learning_starts": 20'),
              ]  # fmt: skip
     assert main([*flags, "--only", "Pendulum-v1/sac/*", "--dry-run"]) == 0
-    listed = dict(line.split()[::-1] for line in capsys.readouterr().out.splitlines()
+    listed = dict(line.split()[1::-1] for line in capsys.readouterr().out.splitlines()
                   if line.split()[0] in ("new", "skip"))  # fmt: skip
     picked = sorted(Path(p).relative_to(out).as_posix() for p, s in listed.items() if s == "new")
     assert picked == ["Pendulum-v1/sac/seed0", "Pendulum-v1/sac/seed1"] and len(listed) == 8

@@ -39,6 +39,7 @@ from typing import Any, Literal
 
 from idsrl.algo.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
 from idsrl.errors import ConfigError
+from idsrl.experiments import sweep_sizes
 from idsrl.experiments.sweep_runs import EXTERNAL_ALGOS, pack_jobs, run_one, run_pool, run_state
 
 #: Evaluation schedule of the studies' 50K-step runs (no TensorBoard: only metrics.csv and
@@ -257,14 +258,13 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     if args.only and not any(chosen):
         raise ConfigError(f"--only {' '.join(args.only)} matches no run of the grid (paths "
                           f"under OUT look like {_grid_path(args, configs[0])})")  # fmt: skip
-    for config, state, keep in zip(configs, states, chosen, strict=True):
-        print(f"{state if keep else 'skip':8s} {config.out}")
     if args.seeds_per_process < 1:
         raise ConfigError(f"seeds_per_process must be >= 1, got {args.seeds_per_process}")
     picked = [(c, s) for c, s, keep in zip(configs, states, chosen, strict=True) if keep]
     todo = [to_json_dict(c) for c in pack_jobs([c for c, _ in picked], [s for _, s in picked],
                                                 args.seeds_per_process)]  # fmt: skip
     runs = sum(1 for _, s in picked if s != "done")
+    _print_listing(args, configs, states, chosen, kept)
     print(f"{len(configs)} runs, {runs} to train in {len(todo)} processes ({args.backend} "
           "backend)")  # fmt: skip
     if args.dry_run or not todo:
@@ -289,6 +289,40 @@ def run_sweep(args: SweepArgs) -> list[Config]:
         bar.close()
     plot_sweep(configs, _variants(args), kept)
     return configs
+
+
+def _print_listing(
+    args: SweepArgs,
+    configs: list[Config],
+    states: list[str],
+    chosen: list[bool],
+    kept: dict[str, str],
+) -> None:
+    """One line per run (its state, or 'skip' outside ``--only``), an unfinished picked run
+    with its expected minutes (:mod:`idsrl.experiments.sweep_sizes`), then their total."""
+    done = []
+    for config, state in zip(configs, states, strict=True):
+        if state == "done":
+            where = Path(kept.get(str(config.out), str(config.out)))
+            run_dir = where if (where / "metrics.csv").is_file() else Path(str(config.out))
+            finished = sweep_sizes.read_finished(_grid_parts(args, config), run_dir)
+            done += [finished] if finished is not None else []
+    estimates = []
+    for config, state, keep in zip(configs, states, chosen, strict=True):
+        line = f"{state if keep else 'skip':8s} {config.out}"
+        if keep and state != "done":
+            found = sweep_sizes.estimate(
+                _grid_parts(args, config), config.steps, config.matmul_dtype, done
+            )
+            estimates.append(found)
+            line += f"  {sweep_sizes.describe(found)}"
+        print(line)
+    print(sweep_sizes.summary(estimates, done, args.workers))
+
+
+def _grid_parts(args: SweepArgs, config: Config) -> tuple[str, ...]:
+    """``config``'s run directory under OUT as path parts ([variant,] task, algo, seed<k>)."""
+    return tuple(_grid_path(args, config).split("/"))
 
 
 def _grid_path(args: SweepArgs, config: Config) -> str:

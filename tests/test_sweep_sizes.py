@@ -1,0 +1,108 @@
+"""The sweep listing's time estimates (:mod:`idsrl.experiments.sweep_sizes`), by hand."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from idsrl.cli import main
+from idsrl.experiments.sweep_sizes import Finished, describe, estimate, read_finished, summary
+
+
+def _done(path: str, steps: int, minutes: float, dtype: str = "float32") -> Finished:
+    return Finished(tuple(path.split("/")), steps, minutes, "AMD EPYC AVX2", dtype)
+
+
+DONE = [
+    _done("Hopper-v5/ids/seed0", 100, 80.0),
+    _done("Hopper-v5/ids/seed1", 100, 90.0),
+    _done("Hopper-v5/ids/seed2", 100, 130.0),
+    _done("Walker2d-v5/ids/seed0", 50, 30.0),
+    _done("Hopper-v5/sac/seed0", 100, 40.0, dtype="bfloat16"),
+]
+
+
+def test_a_cell_with_finished_seeds_is_sized_by_their_median() -> None:
+    found = estimate(("Hopper-v5", "ids", "seed3"), 100, "float32", DONE)
+    assert found is not None and (found.minutes, found.basis, found.runs) == (90.0, "cell", 3)
+    # Scaled to the run's own steps: twice the steps, twice the minutes.
+    found = estimate(("Hopper-v5", "ids", "seed3"), 200, "float32", DONE)
+    assert found is not None and found.minutes == pytest.approx(180.0)
+    assert describe(found) == "~180 min (cell, 3 runs)"
+
+
+def test_a_new_cell_is_sized_by_its_algorithm_per_step() -> None:
+    # Ant has no finished ids run: the median per step of ids's four runs,
+    # (0.8, 0.9, 1.3, 0.6 min a step) -> 0.85, times 100 steps.
+    found = estimate(("Ant-v5", "ids", "seed0"), 100, "float32", DONE)
+    assert found is not None and (found.basis, found.runs) == ("algo", 4)
+    assert found.minutes == pytest.approx(85.0)
+
+
+def test_runs_of_another_precision_are_used_only_without_any_of_its_own() -> None:
+    found = estimate(("Hopper-v5", "sac", "seed1"), 100, "float32", DONE)
+    assert found is not None and found.minutes == 40.0 and found.other_dtype
+    assert describe(found) == "~40 min (cell, 1 run, another precision)"
+    # An ids run in bfloat16 has only float32 runs to go by.
+    found = estimate(("Hopper-v5", "ids", "seed3"), 100, "bfloat16", DONE)
+    assert found is not None and found.other_dtype and found.minutes == 90.0
+    assert estimate(("Hopper-v5", "sunrise", "seed0"), 100, "float32", DONE) is None
+    assert describe(None) == "? min (no finished run of its algorithm)"
+
+
+def test_the_summary_adds_up_the_runs_and_names_the_cpus() -> None:
+    a = estimate(("Hopper-v5", "ids", "seed3"), 100, "float32", DONE)
+    b = estimate(("Hopper-v5", "sac", "seed1"), 100, "float32", DONE)
+    text = summary([a, b, None], DONE, workers=2)
+    # (90 + 40) min = 2.2 h in all, 1.1 h on two workers.
+    assert text.startswith("2 runs left ~2.2 h of training in all, ~1.1 h on 2 workers")
+    assert "(CPUs: AMD EPYC AVX2)" in text and text.endswith("1 more with nothing to size them by")
+    assert summary([], DONE, workers=1) == "nothing left to train"
+
+
+def test_read_finished_takes_the_last_row_and_the_recorded_cpu(tmp_path: Path) -> None:
+    (tmp_path / "metrics.csv").write_text("step,wall_time\n50,600.0\n100,1500.0\n")
+    record = {"config": {"matmul_dtype": "bfloat16"},
+              "hardware": {"cpu": {"model": "Xeon", "torch_capability": "AVX512"}}}  # fmt: skip
+    (tmp_path / "config.json").write_text(json.dumps(record))
+    got = read_finished(("T", "ids", "seed0"), tmp_path)
+    assert got == Finished(("T", "ids", "seed0"), 100, 25.0, "Xeon AVX512", "bfloat16")
+    (tmp_path / "config.json").write_text("{not json")
+    got = read_finished(("T", "ids", "seed0"), tmp_path)
+    assert got is not None and (got.cpu, got.dtype) == ("unrecorded", "")
+    (tmp_path / "metrics.csv").write_text("step,eval_return_mean\n100,1.0\n")
+    assert read_finished(("T", "ids", "seed0"), tmp_path) is None
+
+
+def test_the_dry_run_lists_each_new_run_with_its_estimate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A results tree with seed 0 finished (as git keeps it: config.json + metrics.csv): the
+    dry run sizes seed 1 of the same cell by it, without training anything."""
+    out, kept = tmp_path / "runs", tmp_path / "results"
+    run = kept / "Pendulum-v1" / "sac" / "seed0"
+    run.mkdir(parents=True)
+    (run / "metrics.csv").write_text("step,wall_time\n20,60.0\n40,180.0\n")
+    (run / "config.json").write_text(json.dumps({"config": {"matmul_dtype": "float32"}}))
+    flags = ["sweep", "--out", str(out), "--results", str(kept), "--envs", "Pendulum-v1",
+             "--algos", "sac", "ids", "--seeds", "0", "1", "--steps", "40", "--workers", "2",
+             "--overrides", '{"matmul_dtype": "float32", "learning_starts": 20}',
+             "--dry-run"]  # fmt: skip
+    assert main(flags) == 0
+    printed = capsys.readouterr().out
+    lines = {line.split()[1]: line for line in printed.splitlines()
+             if line.split()[0] in ("new", "done")}  # fmt: skip
+    # A finished run is listed without an estimate; seed 1 of its cell gets its 3 minutes.
+    assert lines[str(out / "Pendulum-v1/sac/seed0")].split()[0] == "done"
+    assert len(lines[str(out / "Pendulum-v1/sac/seed0")].split()) == 2
+    assert lines[str(out / "Pendulum-v1/sac/seed1")].endswith("~3 min (cell, 1 run)")
+    unsized = "? min (no finished run of its algorithm)"
+    assert lines[str(out / "Pendulum-v1/ids/seed1")].endswith(unsized)
+    # 3 min in all is 0.05 h, 0.025 h on each of two workers.
+    assert (
+        "1 run left ~0.1 h of training in all, ~0.0 h on 2 workers, at the pace of 1 "
+        "finished run (CPUs: unrecorded); 2 more with nothing to size them by"
+    ) in printed
+    assert not out.exists()
