@@ -67,7 +67,7 @@ def main() -> None:
         parser.error("give one --headers entry per --columns entry")
     print(f"| task | step | {' | '.join(headers)} |")
     print("|---|---" + "|---:" * len(headers) + "|")
-    seeds: set[str] = set()
+    seeds: dict[str, str] = {}
     logged: set[int] = set()
     columns: set[str] = set()
     for name, directory in args.task:
@@ -75,7 +75,7 @@ def main() -> None:
                        if (p / "metrics.csv").is_file()), key=seed_number)  # fmt: skip
         if not runs:
             raise SystemExit(f"{directory} holds no seed<k>/metrics.csv")
-        seeds.add(" / ".join(str(seed_number(r)) for r in runs))
+        seeds[name] = " / ".join(str(seed_number(r)) for r in runs)
         tables = [read_rows(r) for r in runs]
         logged.update(step for rows in tables for step in rows)
         columns.update(c for rows in tables for row in rows.values() for c in row)
@@ -91,8 +91,20 @@ def main() -> None:
     if unknown := [c for c in args.columns if c not in columns]:
         raise SystemExit(f"no run's metrics.csv has a column {unknown[0]!r}")
     print()
-    print(f"Each cell: the value of seeds {' and '.join(sorted(seeds))} in their metrics.csv "
-          "row of that step.")  # fmt: skip
+    print(seeds_note(seeds))
+
+
+def seeds_note(seeds: dict[str, str]) -> str:
+    """The table's note: which seeds a cell's values are, per task where the tasks differ."""
+    orders = set(seeds.values())
+    if len(orders) == 1 and " / " not in next(iter(orders)):
+        return f"Each cell: seed {next(iter(orders))}'s value in its metrics.csv row of that step."
+    if len(orders) == 1:
+        return (f"Each cell: the value of seeds {next(iter(seeds.values()))}, in that order, in "
+                "their metrics.csv row of that step.")  # fmt: skip
+    per_task = "; ".join(f"{name}: {order}" for name, order in seeds.items())
+    return ("Each cell: one value per seed, in seed order, from its metrics.csv row of that step "
+            f"(seeds {per_task}).")  # fmt: skip
 
 
 if __name__ == "__main__":
