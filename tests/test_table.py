@@ -408,6 +408,9 @@ def test_final_layout_counts_solved_runs_and_their_median_step(tmp_path: Path) -
     assert lines[4] == "| sac | 27 ± 46 (80, 0, 1) | 1/3, median > 20K |"
     assert "Solved: runs whose greedy evaluation return" in table and "50 on" in table
     assert own.is_dir()
+    # Beside a metric that is not a return (here the UTD) there is no solved column.
+    table = build_table(TableArgs(runs=[tmp_path], layout="final", metric="utd"))
+    assert "solved" not in table.splitlines()[0] and "Solved:" not in table
 
 
 def test_no_solved_column_without_a_threshold(grid: Path) -> None:

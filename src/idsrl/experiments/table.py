@@ -273,13 +273,19 @@ def _final_columns(
     thresholds = {
         f"{format_number(run.threshold, 0)} on {title}"
         for label in rows for run in groups.get(label, [])
-        if run.threshold is not None
+        if run.threshold is not None and _is_return(args.metric)
     }  # fmt: skip
     if thresholds:
         header.append(f"{escape(title)} solved")
         for row, label in zip(cells, rows, strict=True):
             row.append(_solved_cell(groups.get(label, [])))
     return header, cells, final_steps, thresholds
+
+
+def _is_return(metric: str) -> bool:
+    """Whether ``metric`` is a return, beside which the solved column belongs (not, say,
+    wall_time or utd)."""
+    return "return" in metric
 
 
 def _final_notes(args: TableArgs, final_steps: set[int], thresholds: set[str]) -> list[str]:
