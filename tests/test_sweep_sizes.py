@@ -106,3 +106,13 @@ def test_the_dry_run_lists_each_new_run_with_its_estimate(
         "finished run (CPUs: unrecorded); 2 more with nothing to size them by"
     ) in printed
     assert not out.exists()
+    # Seed 1 interrupted after a checkpoint at step 10: sized for its 30 steps left,
+    # 180 s / 40 steps * 30 = 2.25 min.
+    from idsrl.training.checkpoint import checkpoint_path
+
+    step10 = checkpoint_path(out / "Pendulum-v1" / "sac" / "seed1", 10)
+    step10.parent.mkdir(parents=True)
+    step10.write_bytes(b"")
+    assert main(flags) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "sac/seed1" in x)
+    assert line.split()[0] == "partial" and line.endswith("~2 min (cell, 1 run)")

@@ -40,7 +40,14 @@ from typing import Any, Literal
 from idsrl.algo.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
 from idsrl.errors import ConfigError
 from idsrl.experiments import sweep_sizes
-from idsrl.experiments.sweep_runs import EXTERNAL_ALGOS, pack_jobs, run_one, run_pool, run_state
+from idsrl.experiments.sweep_runs import (
+    EXTERNAL_ALGOS,
+    checkpoint_step,
+    pack_jobs,
+    run_one,
+    run_pool,
+    run_state,
+)
 
 #: Evaluation schedule of the studies' 50K-step runs (no TensorBoard: only metrics.csv and
 #: config.json are kept).
@@ -299,7 +306,8 @@ def _print_listing(
     kept: dict[str, str],
 ) -> None:
     """One line per run (its state, or 'skip' outside ``--only``), an unfinished picked run
-    with its expected minutes (:mod:`idsrl.experiments.sweep_sizes`), then their total."""
+    with its expected minutes (:mod:`idsrl.experiments.sweep_sizes`; a partial one's for the
+    steps after its checkpoint), then their total."""
     done = []
     for config, state in zip(configs, states, strict=True):
         if state == "done":
@@ -311,9 +319,8 @@ def _print_listing(
     for config, state, keep in zip(configs, states, chosen, strict=True):
         line = f"{state if keep else 'skip':8s} {config.out}"
         if keep and state != "done":
-            found = sweep_sizes.estimate(
-                _grid_parts(args, config), config.steps, config.matmul_dtype, done
-            )
+            left = config.steps - (checkpoint_step(config) if state == "partial" else 0)
+            found = sweep_sizes.estimate(_grid_parts(args, config), left, config.matmul_dtype, done)
             estimates.append(found)
             line += f"  {sweep_sizes.describe(found)}"
         print(line)

@@ -48,11 +48,19 @@ def run_state(config: Config, kept: Path | None = None) -> str:
         return "done"
     if external_algo(config) is not None:
         return "done" if _logged_step(Path(config.out)) >= config.steps else "new"
-    found = list_checkpoints(config.out)
-    if not found:
+    if not list_checkpoints(config.out):
         return "done" if _logged_step(Path(config.out)) >= config.steps else "new"
-    step = int(found[0].stem.split("-")[1])
-    return "done" if step >= config.steps else "partial"
+    return "done" if checkpoint_step(config) >= config.steps else "partial"
+
+
+def checkpoint_step(config: Config) -> int:
+    """The step of ``config``'s latest checkpoint, where a resumed run starts (0 without
+    one)."""
+    from idsrl.training.checkpoint import list_checkpoints
+
+    assert config.out is not None
+    found = list_checkpoints(config.out)
+    return int(found[0].stem.split("-")[1]) if found else 0
 
 
 def _logged_step(run_dir: Path) -> int:

@@ -8,8 +8,9 @@ steps. Finished runs of the run's own precision (``matmul_dtype``) come first; w
 are none, those of another precision are used and the estimate says so. It is the pace of
 the machines those runs ran on, which config.json records (``hardware.cpu``): on another
 CPU, or beside another load, it can be off by a factor of two either way, so the listing
-names those CPUs. A seed that trained packed with others (``--seeds``) carries its
-process's time, which overstates a lone run.
+names those CPUs. A partial run is sized for the steps after its checkpoint. A seed that
+trained packed with others (``--seeds``) carries its process's time, which overstates a
+lone run.
 """
 
 from __future__ import annotations
