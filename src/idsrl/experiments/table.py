@@ -75,7 +75,9 @@ from idsrl.experiments.table_format import (
     final_cell,
     format_number,
     format_step,
+    is_return_metric,
     rename_pairs,
+    solved_cell,
 )
 from idsrl.experiments.table_runs import TableRun, find_runs, read_table_run, seed_key
 
@@ -127,23 +129,6 @@ class TableArgs:
     """Print the footnotes that say what the cells are."""
     out: Path | None = None
     """Also write the Markdown to this file (atomically)."""
-
-
-def _solved_cell(members: list[TableRun]) -> str:
-    """'k/n solved, median S' over the runs of a cell: S is the median first solved step,
-    an unsolved run counting as never (so '> last' when fewer than half solved)."""
-    if not members:
-        return MISSING
-    k, n = sum(run.solved is not None for run in members), len(members)
-    if k == 0:
-        return f"0/{n}"
-    inf = math.inf
-    steps = sorted(inf if run.solved is None else float(run.solved) for run in members)
-    middle = (steps[(n - 1) // 2] + steps[n // 2]) / 2
-    if math.isinf(middle):
-        last = max(max(run.curve) for run in members if run.curve)
-        return f"{k}/{n}, median > {format_step(last)}"
-    return f"{k}/{n}, median {format_step(int(middle))}"
 
 
 def _task_steps(groups: dict[str, list[TableRun]]) -> list[int]:
@@ -273,19 +258,15 @@ def _final_columns(
     thresholds = {
         f"{format_number(run.threshold, 0)} on {title}"
         for label in rows for run in groups.get(label, [])
-        if run.threshold is not None and _is_return(args.metric)
+        if run.threshold is not None and is_return_metric(args.metric)
     }  # fmt: skip
     if thresholds:
         header.append(f"{escape(title)} solved")
         for row, label in zip(cells, rows, strict=True):
-            row.append(_solved_cell(groups.get(label, [])))
+            members = groups.get(label, [])
+            last = max((max(run.curve) for run in members if run.curve), default=0)
+            row.append(solved_cell([run.solved for run in members], last))
     return header, cells, final_steps, thresholds
-
-
-def _is_return(metric: str) -> bool:
-    """Whether ``metric`` is a return, beside which the solved column belongs (not, say,
-    wall_time or utd)."""
-    return "return" in metric
 
 
 def _final_notes(args: TableArgs, final_steps: set[int], thresholds: set[str]) -> list[str]:

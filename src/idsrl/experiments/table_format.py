@@ -1,9 +1,11 @@
 """The numbers and cells of :mod:`idsrl.experiments.table`: steps as column headers, numbers
 rounded to the table's decimals, ``mean ± std`` (the project's one spread convention: the sample
 standard deviation over the runs, ddof = 1), the cells built from them, and the trapezoid-rule
-mean of a curve that the AUC columns report."""
+mean of a curve that the AUC columns report, and the solved column's cells."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -92,3 +94,25 @@ def action_cost(config: dict[str, object]) -> float:
 def cost_title(config: dict[str, object]) -> str:
     """``, action cost c`` for a run with an action cost (a task of its own), else ``''``."""
     return f", action cost {action_cost(config):g}" if action_cost(config) else ""
+
+
+def solved_cell(solved: list[int | None], last: int) -> str:
+    """'k/n, median S' over the runs of a cell (each run's first solved step, None if never):
+    S is the median first solved step, an unsolved run counting as never (so '> ``last``',
+    the cell's last logged step, when fewer than half solved); MISSING for no runs."""
+    if not solved:
+        return MISSING
+    k, n = sum(step is not None for step in solved), len(solved)
+    if k == 0:
+        return f"0/{n}"
+    steps = sorted(math.inf if step is None else float(step) for step in solved)
+    middle = (steps[(n - 1) // 2] + steps[n // 2]) / 2
+    if math.isinf(middle):
+        return f"{k}/{n}, median > {format_step(last)}"
+    return f"{k}/{n}, median {format_step(int(middle))}"
+
+
+def is_return_metric(metric: str) -> bool:
+    """Whether ``metric`` is a return, beside which the solved column belongs (not, say,
+    wall_time or utd)."""
+    return "return" in metric
