@@ -63,17 +63,23 @@ def checkpoint_step(config: Config) -> int:
     return int(found[0].stem.split("-")[1]) if found else 0
 
 
-def _logged_step(run_dir: Path) -> int:
-    """The step of the last row of ``run_dir``'s metrics.csv (0 without one)."""
+def last_row(run_dir: Path) -> dict[str, str] | None:
+    """The last row of ``run_dir``'s metrics.csv (None without a file or a row)."""
     import csv
 
     metrics = run_dir / "metrics.csv"
     if not metrics.is_file():
-        return 0
+        return None
     with open(metrics) as handle:
         rows = list(csv.DictReader(handle))
+    return rows[-1] if rows else None
+
+
+def _logged_step(run_dir: Path) -> int:
+    """The step of the last row of ``run_dir``'s metrics.csv (0 without one)."""
+    row = last_row(run_dir)
     try:
-        return int(float(rows[-1]["step"])) if rows else 0
+        return int(float(row["step"])) if row else 0
     except (KeyError, ValueError):
         return 0
 

@@ -15,12 +15,13 @@ lone run.
 
 from __future__ import annotations
 
-import csv
 import json
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from idsrl.experiments.sweep_runs import last_row
 
 
 @dataclass(frozen=True)
@@ -40,14 +41,12 @@ class Finished:
 def read_finished(path: tuple[str, ...], run_dir: Path) -> Finished | None:
     """``run_dir``'s last metrics.csv row as a :class:`Finished` (None without a row that has
     a step and a wall_time)."""
-    metrics = run_dir / "metrics.csv"
-    if not metrics.is_file():
+    row = last_row(run_dir)
+    if row is None:
         return None
-    with open(metrics) as handle:
-        rows = list(csv.DictReader(handle))
     try:
-        steps, seconds = int(float(rows[-1]["step"])), float(rows[-1]["wall_time"])
-    except (IndexError, KeyError, TypeError, ValueError):
+        steps, seconds = int(float(row["step"])), float(row["wall_time"])
+    except (KeyError, TypeError, ValueError):
         return None
     record = _record(run_dir / "config.json")
     return Finished(path, steps, seconds / 60.0, _cpu(record), _dtype(record))
