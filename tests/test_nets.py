@@ -385,6 +385,7 @@ def test_config_json_records_what_ran_and_resume_keeps_it(
     """Both answers of the probe on every machine (forced): ``auto`` records bfloat16 run
     implicitly where oneDNN rounds, float32 elsewhere, with the machine it ran on."""
     from idsrl.agent import train
+    from idsrl.core.provenance import code_record
     from idsrl.errors import ConfigError
 
     monkeypatch.setattr(precision, "implicit_bf16_rounds", lambda: rounds)
@@ -396,6 +397,7 @@ def test_config_json_records_what_ran_and_resume_keeps_it(
     hardware = saved["hardware"]
     assert hardware["device"] == "cpu" and hardware["torch_threads"] == 1
     assert hardware["cpu"]["model"] and isinstance(hardware["cpu"]["flags"], list)
+    assert saved["code"] == code_record()  # the commit of this checkout (None outside one)
     assert "earlier" not in saved
     # A float32 run resumed with the default "auto" stays float32, whatever this CPU has.
     run = tmp_path / "f32"

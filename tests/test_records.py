@@ -23,6 +23,12 @@ def test_run_fields_of_a_recorded_run() -> None:
                                   "cuda": {"name": "NVIDIA H100", "capability": "9.0"},
                                   "torch_threads": 16})  # fmt: skip
     assert run_fields(cuda)["cpu"] == "NVIDIA H100"
+    assert fields["commit"] == "unrecorded"
+    sha = "0123456789abcdef0123456789abcdef01234567"
+    clean = dict(record, code={"idsrl": "0.1.0", "git_commit": sha, "git_dirty": False})
+    assert run_fields(clean)["commit"] == "0123456789ab"
+    dirty = dict(record, code={"idsrl": "0.1.0", "git_commit": sha, "git_dirty": True})
+    assert run_fields(dirty)["commit"] == "0123456789ab+dirty"
 
 
 def test_run_fields_of_a_run_from_before_the_record() -> None:

@@ -14,6 +14,7 @@ import pytest
 pytest.importorskip("stable_baselines3", reason="the SB3 reference needs stable-baselines3")
 
 from idsrl.algo.config import Config, resolve
+from idsrl.core.provenance import code_record
 from idsrl.envs import build_env
 from idsrl.errors import ConfigError
 from idsrl.experiments import sb3_reference
@@ -83,6 +84,7 @@ def test_run_directory_reads_like_an_idsrl_run(tmp_path: Path, models: list[Any]
     assert set(record["sb3"]["versions"]) == {"stable_baselines3", "torch", "gymnasium"}
     assert record["sb3"]["differences"]
     assert record["env"]["env_id"] == "Pendulum-v1" and record["device"] == "cpu"
+    assert record["code"] == code_record()
 
     # The row's evaluation is idsrl's evaluation of the model's deterministic policy.
     (model,) = models

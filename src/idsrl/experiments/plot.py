@@ -44,9 +44,9 @@ class PlotArgs:
     """config.json fields whose values name a group (one line each), e.g. 'algo
     precision_mode' to compare precisions as they ran (float32, bf16-implicit,
     bf16-explicit), or 'algo cpu' to compare machines; beside the config's own fields:
-    precision_mode, cpu and torch_threads (idsrl.training.records.RECORD_FIELDS). A non-string value
-    shows as 'field=value' (ids_eta=10), and a sparse run's label gets ' (sparse)' in a
-    single panel."""
+    precision_mode, cpu, torch_threads and commit (idsrl.training.records.RECORD_FIELDS). A
+    non-string value shows as 'field=value' (ids_eta=10), and a sparse run's label gets
+    ' (sparse)' in a single panel."""
     rename: tuple[str, ...] = ()
     """OLD NEW pairs: show the group label OLD as NEW in the legend (as idsrl table's)."""
     layout: Literal["auto", "single", "grid"] = "auto"

@@ -61,6 +61,7 @@ import torch
 from idsrl.algo.config import Config, to_json_dict
 from idsrl.core.io import atomic_write_bytes, run_lock
 from idsrl.core.precision import hardware_record
+from idsrl.core.provenance import code_record
 from idsrl.envs import build_env, env_record
 from idsrl.envs.make import package_version
 from idsrl.errors import ConfigError
@@ -187,6 +188,7 @@ def _write_config(
         "device": str(device),
         "precision_mode": "float32",  # SB3 computes in float32
         "hardware": hardware_record(device),
+        "code": code_record(),
     }
     atomic_write_bytes(run_dir / "config.json", json.dumps(record, indent=2).encode())
 

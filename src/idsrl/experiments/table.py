@@ -117,7 +117,8 @@ class TableArgs:
     eval_dense_return_mean beside a sparse run's return)."""
     group_by: tuple[str, ...] = ("algo",)
     """config.json fields naming a row, e.g. 'algo ids_eta' (non-strings show as 'ids_eta=10'),
-    or what ran: 'algo precision_mode', 'algo cpu' (idsrl.training.records.RECORD_FIELDS)."""
+    or what ran: 'algo precision_mode', 'algo cpu', 'algo commit'
+    (idsrl.training.records.RECORD_FIELDS)."""
     auc: bool = True
     """Add an AUC column per task (--layout steps): each run's mean over training (trapezoid
     rule), averaged."""

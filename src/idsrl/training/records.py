@@ -27,6 +27,7 @@ from idsrl.algo.acting_stats import COLUMNS
 from idsrl.algo.config import Config, to_json_dict
 from idsrl.core.io import atomic_write_bytes
 from idsrl.core.precision import hardware_record, precision_mode
+from idsrl.core.provenance import code_record
 from idsrl.envs import env_record
 from idsrl.envs.tasks import success_threshold
 from idsrl.training.evaluation import solved_step
@@ -144,11 +145,12 @@ def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
     really ran: the precision mode (``float32``, ``bf16-implicit`` or ``bf16-explicit``,
     :func:`idsrl.core.precision.precision_mode`), the device, the CPU model and its relevant flags
     (or the CUDA device's name and capability) and the torch thread count
-    (:func:`idsrl.core.precision.hardware_record`).
+    (:func:`idsrl.core.precision.hardware_record`), and the code: idsrl's version, its git
+    commit and whether tracked files differed (:func:`idsrl.core.provenance.code_record`).
 
-    A resumed run rewrites it; when the precision mode or the machine changed since the last
-    write, the earlier ones are kept under ``"earlier"`` (oldest first), each with the step
-    the run had reached then, so a run that moved between machines says so.
+    A resumed run rewrites it; when the precision mode, the machine or the code changed since
+    the last write, the earlier ones are kept under ``"earlier"`` (oldest first), each with the
+    step the run had reached then, so a run that moved between machines or commits says so.
     """
     env = env_record(
         config.env,
@@ -161,6 +163,7 @@ def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
     ran = {
         "precision_mode": precision_mode(config.matmul_dtype, device),
         "hardware": hardware_record(device),
+        "code": code_record(),
     }
     record: dict[str, Any] = {
         "config": to_json_dict(config),
@@ -187,7 +190,7 @@ def write_config(run_dir: Path, config: Config, device: torch.device) -> None:
 
 #: Fields of config.json's record, beside the config's own, that name a group in ``idsrl
 #: table`` and ``idsrl plot`` (``--group-by precision_mode``, ``--group-by cpu``).
-RECORD_FIELDS = ("precision_mode", "cpu", "torch_threads")
+RECORD_FIELDS = ("precision_mode", "cpu", "torch_threads", "commit")
 
 
 _FIELD_DEFAULTS: dict[str, Any] = {
@@ -198,11 +201,12 @@ _FIELD_DEFAULTS: dict[str, Any] = {
 def run_fields(record: Mapping[str, Any]) -> dict[str, Any]:
     """A config.json record as one flat mapping to group runs by: the config's fields, and
     :data:`RECORD_FIELDS` of what ran: ``precision_mode``, ``cpu`` (the CPU's model, or the
-    CUDA device's name) and ``torch_threads``. Runs written before these were recorded say
-    ``float32`` where their config does (nothing else could have run), else
-    ``bf16-unrecorded``, and ``unrecorded`` for the machine. A config field the record
-    lacks (an option added after the run) reads as its default: options are added off by
-    default, so the default is what the run computed."""
+    CUDA device's name), ``torch_threads`` and ``commit`` (the code's git commit, 12 hex
+    digits, ``+dirty`` after it where tracked files differed). Runs written before these were
+    recorded say ``float32`` where their config does (nothing else could have run), else
+    ``bf16-unrecorded``, and ``unrecorded`` for the machine and the commit. A config field
+    the record lacks (an option added after the run) reads as its default: options are added
+    off by default, so the default is what the run computed."""
     config = {**_FIELD_DEFAULTS, **record["config"]}
     hardware = record.get("hardware") or {}
     mode = record.get("precision_mode")
@@ -211,7 +215,12 @@ def run_fields(record: Mapping[str, Any]) -> dict[str, Any]:
     cuda = hardware.get("cuda") or {}
     cpu = cuda.get("name") or (hardware.get("cpu") or {}).get("model") or "unrecorded"
     threads = hardware.get("torch_threads", "unrecorded")
-    return {**config, "precision_mode": mode, "cpu": cpu, "torch_threads": threads}
+    code = record.get("code") or {}
+    commit = str(code["git_commit"])[:12] if code.get("git_commit") else "unrecorded"
+    if code.get("git_dirty"):
+        commit += "+dirty"
+    return {**config, "precision_mode": mode, "cpu": cpu, "torch_threads": threads,
+            "commit": commit}  # fmt: skip
 
 
 def _last_step(run_dir: Path) -> int:
