@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -144,3 +145,13 @@ def test_claims_text_answers_each_claim_from_a_tree(tmp_path: Path) -> None:
     assert lines[1].startswith("- **(b) only IDS learns the sparse tasks: supported so far")
     assert "sac's gain on sparse Hopper-v5 +0 [+0, +0] (2 seeds, within noise)" in lines[1]
     assert "(d) the return improves with N" in lines[3] and "not measured.**" in lines[3]
+
+
+def test_a_comparison_across_precisions_says_so() -> None:
+    f32 = [result(1.0), result(2.0)]
+    bf16 = [dataclasses.replace(r, precision="bf16-implicit") for r in (result(9.0), result(10.0))]
+    assert compare("x", f32, f32).note == ""
+    mixed = compare("ids − sac", f32, bf16)
+    assert mixed.note == "precisions differ: bf16-implicit against float32"
+    assert mixed.sentence().endswith("(2 and 2 seeds, ahead; precisions differ: bf16-implicit "
+                                     "against float32)")  # fmt: skip

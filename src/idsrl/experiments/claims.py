@@ -29,6 +29,7 @@ from pathlib import Path
 from idsrl.errors import ConfigError
 from idsrl.experiments.stats import bootstrap_mean_difference
 from idsrl.experiments.table_runs import find_runs, task_name
+from idsrl.training.records import run_fields
 
 MIN_SEEDS = 2
 """Runs a side below which a comparison is not measured (one run has no spread)."""
@@ -58,6 +59,8 @@ class RunResult:
     """The first evaluation's return (the end of the random warm-up)."""
     late: float
     """The mean evaluation return over steps >= LATE_FROM * last step (:func:`late_return`)."""
+    precision: str = "float32"
+    """The precision mode it ran (config.json's, :func:`idsrl.training.records.run_fields`)."""
 
 
 def late_return(steps: list[int], returns: list[float], start: float = LATE_FROM) -> float:
@@ -72,7 +75,8 @@ def late_return(steps: list[int], returns: list[float], start: float = LATE_FROM
 
 def read_result(run: Path) -> RunResult:
     """A run directory's :class:`RunResult` (its config.json and metrics.csv)."""
-    config = json.loads((run / "config.json").read_text())["config"]
+    record = json.loads((run / "config.json").read_text())
+    config = record["config"]
     with open(run / "metrics.csv") as handle:
         rows = [r for r in csv.DictReader(handle) if r.get("eval_return_mean") not in (None, "")]
     if not rows:
@@ -87,6 +91,7 @@ def read_result(run: Path) -> RunResult:
         last_step=steps[-1],
         first=returns[0],
         late=late_return(steps, returns),
+        precision=str(run_fields(record)["precision_mode"]),
     )
 
 
@@ -105,6 +110,8 @@ class Comparison:
     """The verdicts the claim needs of it."""
     paired: bool = False
     """A gain of one group of runs (``n_a == n_b``, the same runs) rather than two groups."""
+    note: str = ""
+    """Said after the verdict, e.g. that the two groups ran different precisions."""
 
     @property
     def verdict(self) -> str:
@@ -122,8 +129,9 @@ class Comparison:
         seeds = f"{self.n_b} seeds" if self.paired else f"{self.n_b} and {self.n_a} seeds"
         if self.diff is None or self.low is None or self.high is None:
             return f"{self.text} not measured ({seeds})"
+        note = f"; {self.note}" if self.note else ""
         return (f"{self.text} {self.diff:+.0f} [{self.low:+.0f}, {self.high:+.0f}] "
-                f"({seeds}, {self.verdict})")  # fmt: skip
+                f"({seeds}, {self.verdict}{note})")  # fmt: skip
 
 
 def compare(text: str, a: list[RunResult], b: list[RunResult],
@@ -135,7 +143,16 @@ def compare(text: str, a: list[RunResult], b: list[RunResult],
     if min(len(a), len(b)) < MIN_SEEDS:
         return Comparison(text, len(a), len(b), expect=expect)
     diff, low, high = bootstrap_mean_difference([r.late for r in a], [r.late for r in b])
-    return Comparison(text, len(a), len(b), diff, low, high, expect)
+    return Comparison(text, len(a), len(b), diff, low, high, expect, note=precision_note(a, b))
+
+
+def precision_note(a: list[RunResult], b: list[RunResult]) -> str:
+    """'' when every run of both groups ran one precision mode, else which ran which
+    (``b``'s first, as the comparison's text names it)."""
+    modes_a, modes_b = sorted({r.precision for r in a}), sorted({r.precision for r in b})
+    if len({*modes_a, *modes_b}) < 2:
+        return ""
+    return f"precisions differ: {'/'.join(modes_b)} against {'/'.join(modes_a)}"
 
 
 def same_length(runs: list[RunResult], text: str) -> None:
