@@ -21,12 +21,12 @@ import math
 import statistics
 from pathlib import Path
 
+from idsrl.experiments.claims import late_return
 from idsrl.experiments.stats import bootstrap_mean_difference
 
 RULE_STATISTICS = ("final return", "mean return over evaluations")
 """The two statistics the replacement rule reads (issue 11's learning check)."""
 
-LATE_FROM = 0.8
 LATE = "mean return, last 20% of steps"
 """Mean of the evaluations at steps >= 80% of the run's last (80K-100K of 100K: five): less
 noisy than the single final evaluation, which moves by ~1000 between evaluations on Hopper."""
@@ -52,9 +52,7 @@ def summary(rows: list[dict[str, float]]) -> dict[str, float]:
         "steps": rows[-1]["step"],
         "final return": rows[-1]["eval_return_mean"],
         "mean return over evaluations": statistics.fmean(r["eval_return_mean"] for r in rows),
-        LATE: statistics.fmean(
-            r["eval_return_mean"] for r in rows if r["step"] >= LATE_FROM * rows[-1]["step"]
-        ),
+        LATE: late_return([int(r["step"]) for r in rows], [r["eval_return_mean"] for r in rows]),
         "final q_mean": rows[-1]["q_mean"],
         "final q_std": rows[-1]["q_std"],
         "mean q_mean": statistics.fmean(r["q_mean"] for r in trained),
