@@ -24,6 +24,12 @@ finished there as done, so a study runs in parts over several sittings.
 ids with N in {4, 8, 16} members and bootstrap proportion beta in {0.5, 0.8, 1}, one variant
 from the preset (N = 8, beta = 1) at a time, three seeds.
 
+``--preset exploration`` is the exploration study of docs/results/exploration/README.md in
+stages: ids, sac and sac-pink on MountainCarContinuous-v0 (5 seeds, 50K steps), the remedies
+as arms of ids (``--arms``: named algorithms, each a preset and changes to it, whose runs go
+under OUT/<task>/<arm>/), then the three on the sparse cartpole swing-up with an action cost
+(3 seeds, 100K steps; the stage names its task directory).
+
 Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
 cut off part-way leaves every cell with fewer seeds rather than some cells with none.
 """
@@ -57,10 +63,10 @@ class SweepArgs:
 
     out: Path = Path("runs/sweep")
     """Root directory; each run goes to OUT/<env>[-sparse<s>]/<algo>/seed<k>."""
-    preset: Literal["figure1", "sensitivity-eta", "study", "ablations"] | None = None
+    preset: Literal["figure1", "sensitivity-eta", "study", "ablations", "exploration"] | None = None
     """A named grid (its values replace algos, envs, sparsities, seeds and steps; its
-    overrides and variants apply under --overrides and --variants; 'study' is a list of
-    grids, run stage by stage)."""
+    overrides, arms and variants apply under --overrides, --arms and --variants; 'study' and
+    'exploration' are lists of grids, run stage by stage)."""
     algos: list[str] = field(default_factory=lambda: ["ids", "sac"])
     """Algorithms of the grid: idsrl's presets, or 'sb3-sac' (Stable-Baselines3's SAC with
     the sac preset's settings, evaluated like idsrl runs; needs the bench extra)."""
@@ -74,6 +80,10 @@ class SweepArgs:
     """Environment steps of every run."""
     overrides: JsonDict = field(default_factory=dict)
     """Further Config fields for every run, as JSON (e.g. '{"eval_episodes": 5}')."""
+    arms: JsonDict = field(default_factory=dict)
+    """Named algorithms, as JSON: each a preset ('algo') and changes to it (e.g.
+    '{"ids-apart": {"algo": "ids", "bootstrap_prob": 0.5, "target_pool": "own"}}'). A name
+    can go in --algos like a preset's; its runs go under OUT/<task>/<name>/."""
     variants: JsonDict = field(default_factory=dict)
     """Named settings as one more grid axis, as JSON (e.g. '{"eta10": {"ids_eta": 10},
     "lam1": {"ids_lambda": 1}}'): every run of the grid once per variant, under
@@ -108,44 +118,50 @@ class SweepArgs:
 
 def expand(args: SweepArgs) -> list[Config]:
     """The grid as resolved configs, one per run, each with its own ``out``; ordered seed by
-    seed (see the module docstring)."""
+    seed (see the module docstring). A run's settings, later ones winning: Config's defaults,
+    the preset's overrides, its stage's, ``--overrides``, its arm's changes (``--arms``), its
+    variant's."""
     values = dataclasses.asdict(args)
     preset: dict[str, Any] = PRESETS[args.preset] if args.preset is not None else {}
-    not_grid = ("overrides", "variants", "stages", "algo_overrides")
+    not_grid = ("overrides", "variants", "stages", "algo_overrides", "arms")
     values.update({k: v for k, v in preset.items() if k not in not_grid})
-    base = to_json_dict(Config())
-    overrides = {**preset.get("overrides", {}), **args.overrides}
+    known = set(to_json_dict(Config()))
     variants: dict[str, JsonDict] = {**preset.get("variants", {}), **args.variants}
-    for name, settings in variants.items():
-        if not isinstance(settings, dict):
-            raise ConfigError(f"variant {name!r} must map config fields to values, got "
-                              f"{settings!r}")  # fmt: skip
-        if not name or Path(name).name != name or name in (".", ".."):
-            raise ConfigError(f"variant names must be plain directory names, got {name!r}")
-    for where, given in [("--overrides", overrides), *variants.items()]:
-        unknown = sorted(set(given) - set(base))
-        if unknown:
-            raise ConfigError(f"unknown config key(s) in {where}: {', '.join(unknown)}")
-    base.update(overrides)
+    arms: dict[str, JsonDict] = {**preset.get("arms", {}), **args.arms}
+    for kind, named in (("variant", variants), ("arm", arms)):
+        for name, settings in named.items():
+            _check_named(kind, name, settings, known)
+    _check_keys("--overrides", {**preset.get("overrides", {}), **args.overrides}, known)
     by_algo: dict[str, JsonDict] = preset.get("algo_overrides", {})
     configs = []
     for stage in preset.get("stages", [{}]):
         grid = {**values, **stage}
+        _check_keys("a stage's overrides", stage.get("overrides", {}), known)
+        base = to_json_dict(Config())
+        base.update({**preset.get("overrides", {}), **stage.get("overrides", {}), **args.overrides})
         for seed in grid["seeds"]:
             for variant, changes in variants.items() or [("", {})]:
                 root = Path(args.out) / variant if variant else Path(args.out)
                 for env in grid["envs"]:
                     for sparsity in grid["sparsities"]:
-                        task = env if not sparsity else f"{env}-sparse{sparsity:g}"
+                        task = _task_dir(grid, env, sparsity)
                         for algo in grid["algos"]:
-                            run = dict(base, algo=EXTERNAL_ALGOS.get(algo, algo), env=env,
-                                       seed=seed, steps=grid["steps"])  # fmt: skip
-                            run.update(by_algo.get(EXTERNAL_ALGOS.get(algo, algo), {}))
+                            arm = arms.get(algo, {})
+                            preset_name = arm.get("algo", EXTERNAL_ALGOS.get(algo, algo))
+                            run = dict(base, algo=preset_name, env=env, seed=seed,
+                                       steps=grid["steps"])  # fmt: skip
+                            run.update(by_algo.get(preset_name, {}))
+                            run.update(arm)
                             run.update(changes)
                             run["sparsity"] = sparsity or None
                             run["out"] = str(root / task / algo / f"seed{seed}")
                             run["progress"] = False
                             configs.append(resolve(from_json_dict(run)))
+    outs = [c.out for c in configs]
+    twice = sorted({str(o) for o in outs if outs.count(o) > 1})
+    if twice:
+        raise ConfigError(f"the grid puts several runs in one directory: {twice[0]} (give "
+                          "each stage with a 'task' name one env and one sparsity)")  # fmt: skip
     if args.preset is not None:
         dtypes = sorted({c.matmul_dtype for c in configs})
         if len(dtypes) != 1 or dtypes[0] == "auto":
@@ -154,6 +170,36 @@ def expand(args: SweepArgs) -> list[Config]:
                 f"matmul_dtype {', '.join(dtypes)}; set it in --overrides, not per variant"
             )
     return configs
+
+
+def _check_keys(where: str, given: JsonDict, known: set[str]) -> None:
+    """A clear error for settings that are not Config fields."""
+    unknown = sorted(set(given) - known)
+    if unknown:
+        raise ConfigError(f"unknown config key(s) in {where}: {', '.join(unknown)}")
+
+
+def _check_named(kind: str, name: str, settings: Any, known: set[str]) -> None:
+    """A variant or arm must map Config fields to values and be a plain directory name; an
+    arm names the idsrl preset it changes ('algo')."""
+    if not isinstance(settings, dict):
+        raise ConfigError(f"{kind} {name!r} must map config fields to values, got {settings!r}")
+    if not name or Path(name).name != name or name in (".", ".."):
+        raise ConfigError(f"{kind} names must be plain directory names, got {name!r}")
+    _check_keys(name if kind == "variant" else f"arm {name!r}", settings, known)
+    if kind == "arm":
+        algo = settings.get("algo")
+        if not isinstance(algo, str) or algo in EXTERNAL_ALGOS:
+            raise ConfigError(f"arm {name!r} must name the idsrl preset it changes, e.g. "
+                              f'{{"algo": "ids", ...}}, got algo {algo!r}')  # fmt: skip
+
+
+def _task_dir(grid: dict[str, Any], env: str, sparsity: float) -> str:
+    """A run's task directory: the stage's ``task`` name where it gives one (one env and one
+    sparsity then), else ``<env>`` or ``<env>-sparse<s>``."""
+    if "task" in grid:
+        return str(grid["task"])
+    return env if not sparsity else f"{env}-sparse{sparsity:g}"
 
 
 def _run_ray(

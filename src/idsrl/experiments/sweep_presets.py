@@ -1,7 +1,9 @@
 """The named grids of ``idsrl sweep --preset`` (:mod:`idsrl.experiments.sweep`): the paper's
-Figure 1, the IDS sensitivity study's first stage, the learning study in stages, and the
-ablations of the paper's claims (d) and (e). Each preset's values replace the sweep's algos,
-envs, sparsities, seeds and steps; its overrides and variants apply under the command line's."""
+Figure 1, the IDS sensitivity study's first stage, the learning study in stages, the
+ablations of the paper's claims (d) and (e), and the exploration study in stages. Each
+preset's values replace the sweep's algos, envs, sparsities, seeds and steps; a stage's
+values replace the preset's, and a stage may name its task directory (``task``) and add
+overrides; the preset's overrides, arms and variants apply under the command line's."""
 
 from __future__ import annotations
 
@@ -18,6 +20,21 @@ _STUDY_50K = {
 
 #: Evaluation schedule of the learning study's 100K-step runs.
 _STUDY_100K = dict(_STUDY_50K, eval_every=5000)
+
+#: The exploration study's evaluation schedules (docs/results/exploration/README.md):
+#: MountainCarContinuous-v0 at 50K steps, and the cartpole swing-up with its action cost at
+#: 100K (issue 25's stages 1 and 2).
+_MOUNTAINCAR = {"eval_every": 2500, "eval_episodes": 5, "checkpoint_every": 10000}
+_CARTPOLE_COST = {
+    "eval_every": 10000,
+    "eval_episodes": 5,
+    "checkpoint_every": 20000,
+    "action_cost": 0.1,
+}
+
+#: The remedies of issue 25 as arms of ids: the members kept apart by data and by target,
+#: and the same with randomized prior functions of scale 3 on every critic.
+_APART = {"algo": "ids", "bootstrap_prob": 0.5, "target_pool": "own", "target_subset": 1}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "figure1": dict(
@@ -61,6 +78,38 @@ PRESETS: dict[str, dict[str, Any]] = {
             dict(algos=["sunrise"], envs=["Walker2d-v5"], sparsities=[0.9]),
             # ... and sparse Ant, every algorithm.
             dict(algos=["ids", "sac", "sunrise", "ids-fixed"], envs=["Ant-v5"], sparsities=[0.9]),
+        ],
+    ),
+    "exploration": dict(
+        sparsities=[0.0],
+        overrides={"matmul_dtype": "float32", "tensorboard": False},
+        arms={"ids-apart": _APART, "ids-apart-prior3": dict(_APART, critic_prior_scale=3.0)},
+        stages=[
+            # Stage 1: where white-noise exploration fails, with the correlated-noise control.
+            dict(
+                algos=["ids", "sac", "sac-pink"],
+                envs=["MountainCarContinuous-v0"],
+                seeds=[0, 1, 2, 3, 4],
+                steps=50_000,
+                overrides=_MOUNTAINCAR,
+            ),
+            # The remedies of step 5, measured as the rule asks (5 seeds).
+            dict(
+                algos=["ids-apart", "ids-apart-prior3"],
+                envs=["MountainCarContinuous-v0"],
+                seeds=[0, 1, 2, 3, 4],
+                steps=50_000,
+                overrides=_MOUNTAINCAR,
+            ),
+            # Stage 2: the sparse cartpole swing-up under an action cost.
+            dict(
+                algos=["ids", "sac", "sac-pink"],
+                envs=["dm_control/cartpole-swingup_sparse-v0"],
+                task="cartpole-swingup_sparse-cost0.1",
+                seeds=[0, 1, 2],
+                steps=100_000,
+                overrides=_CARTPOLE_COST,
+            ),
         ],
     ),
     "ablations": dict(
