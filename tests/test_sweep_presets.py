@@ -90,11 +90,12 @@ def test_the_sweep_command_takes_arms_as_json(
         ({"x": {"algo": "ids", "ids_etta": 1}}, "unknown config key.*in arm 'x': ids_etta"),
         ({"a/b": {"algo": "ids"}}, "plain directory names"),
         ({"x": 3}, "arm 'x' must map config fields"),
+        ({"sac": {"algo": "sac", "batch_size": 8}}, "arm 'sac' would hide the algorithm"),
     ],
 )
 def test_a_bad_arm_is_a_clear_error(tmp_path: Path, arms: dict[str, object], message: str) -> None:
     with pytest.raises(ConfigError, match=message):
-        expand(SweepArgs(out=tmp_path, algos=["x"], arms=arms))  # type: ignore[arg-type]
+        expand(SweepArgs(out=tmp_path, algos=[*arms], arms=arms))  # type: ignore[arg-type]
 
 
 def test_two_runs_in_one_directory_are_refused(

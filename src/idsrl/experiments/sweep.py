@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from idsrl.algo.config import Config, JsonDict, from_json_dict, resolve, to_json_dict
+from idsrl.algo.config import ALGOS, Config, JsonDict, from_json_dict, resolve, to_json_dict
 from idsrl.errors import ConfigError
 from idsrl.experiments import sweep_sizes
 from idsrl.experiments.sweep_presets import PRESETS
@@ -188,6 +188,9 @@ def _check_named(kind: str, name: str, settings: Any, known: set[str]) -> None:
         raise ConfigError(f"{kind} names must be plain directory names, got {name!r}")
     _check_keys(name if kind == "variant" else f"arm {name!r}", settings, known)
     if kind == "arm":
+        if name in ALGOS or name in EXTERNAL_ALGOS:
+            raise ConfigError(f"arm {name!r} would hide the algorithm of that name; call it "
+                              "something else")  # fmt: skip
         algo = settings.get("algo")
         if not isinstance(algo, str) or algo in EXTERNAL_ALGOS:
             raise ConfigError(f"arm {name!r} must name the idsrl preset it changes, e.g. "
