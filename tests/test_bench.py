@@ -56,6 +56,9 @@ def test_update_and_acting_flops_by_hand() -> None:
     # optimistic actors need every critic at every member's actions too.
     optimistic = Shapes(**{**TINY.__dict__, "actor_optimism": 1.0})
     assert actor_update_flops(optimistic) == 288 + 480 + 480 + 480
+    # the optimistic backup adds every target critic at one next action: 6 rows * 40.
+    backup = Shapes(**{**TINY.__dict__, "backup_optimism": 1.0})
+    assert critic_update_flops(backup) == critic_update_flops(TINY) + 240
     # acting: 2 actors * 48 + 2 critics at K = 2 candidates * 40.
     assert acting_flops(TINY) == 96 + 160
     assert acting_flops(Shapes(**{**TINY.__dict__, "explore": "sample"})) == 96

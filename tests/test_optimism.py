@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
 
@@ -14,8 +13,9 @@ from idsrl.algo.config import resolve
 from idsrl.algo.learner import EnsembleLearner
 from idsrl.algo.updates import all_critics_actor_value
 from idsrl.core import formulas as fm
-from idsrl.core.buffer import Batch, ReplayBuffer, SeedReplay
+from idsrl.core.buffer import Batch
 from idsrl.errors import ConfigError
+from replay_batches import two_seed_batch
 
 CPU = torch.device("cpu")
 OBS, ACT = 3, 2
@@ -52,15 +52,7 @@ def _learner_and_batch(**changes: object) -> tuple[EnsembleLearner, Batch, torch
     values.update(changes)
     config = resolve(Config(**values))  # type: ignore[arg-type]
     learner = EnsembleLearner(config, OBS, ACT, CPU, seeds=[0, 1])
-    buffers = []
-    for seed in (0, 1):
-        buffer = ReplayBuffer(100, OBS, ACT, 3, 1.0, CPU, seed=seed)
-        rng = np.random.default_rng(seed)
-        for _ in range(20):
-            buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), float(rng.normal()),
-                       rng.normal(size=OBS), False, False)  # fmt: skip
-        buffers.append(buffer)
-    batch = SeedReplay(buffers).sample(8)
+    batch = two_seed_batch(OBS, ACT)
     with torch.no_grad():
         a = learner.sample_actions(batch.obs)[0]
     return learner, batch, a

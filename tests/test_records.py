@@ -45,6 +45,7 @@ def test_an_option_added_after_the_run_reads_as_its_default() -> None:
     old = {"config": {"algo": "ids", "matmul_dtype": "float32"}, "device": "cpu"}
     assert run_fields(old)["critic_prior_scale"] == 0.0
     assert run_fields(old)["actor_optimism"] == 0.0
+    assert run_fields(old)["backup_optimism"] == 0.0
     newer = {"config": {"algo": "ids", "critic_prior_scale": 3.0}}
     assert run_fields(newer)["critic_prior_scale"] == 3.0
 

@@ -183,6 +183,10 @@ def _validate_algorithm(c: Config) -> None:
     need(c.ucb_lambda >= 0, f"ucb_lambda must be >= 0, got {c.ucb_lambda}")
     need(c.critic_prior_scale >= 0, f"critic_prior_scale must be >= 0, got "
          f"{c.critic_prior_scale}")  # fmt: skip
+    need(c.backup_optimism >= 0, f"backup_optimism (beta_b) must be >= 0, got "
+         f"{c.backup_optimism}")  # fmt: skip
+    need(c.backup_optimism == 0 or n * per >= 2, "backup_optimism needs the std of >= 2 "
+         f"critics; N={n} with {per} critic(s) per member has {n * per}")  # fmt: skip
     need(c.actor_optimism >= 0, f"actor_optimism (kappa) must be >= 0, got "
          f"{c.actor_optimism}")  # fmt: skip
     need(c.ids_scale_horizon >= 1, f"ids_scale_horizon must be >= 1, got "

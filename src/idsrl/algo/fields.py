@@ -178,6 +178,15 @@ class AlgoConfig:
     """'member': alpha_j log pi_j(a'|s') of the subset member j (the paper); 'own': of member i."""
     backup_temperature: float | None = None
     """SUNRISE's weighted Bellman backup w = sigmoid(-std*T)+0.5; 0 turns it off. Preset: 20."""
+    backup_optimism: float = 0.0
+    """beta_b of an optimistic backup: every critic's target adds gamma * beta_b * sigma(s'),
+    sigma the std (eq. 3's, 1/E) of every target critic of the ensemble at the next state
+    and the members' mean next action (one extra target evaluation of E critics per critic
+    update). The ensemble's disagreement varies with the state more than with the action
+    (docs/results/exploration-probes/), so IDS's per-step information term cannot tell the
+    actions of a state apart; carried by the backup, the disagreement of the states an
+    action leads to reaches that action's value, and with it the regret term. Needs E >= 2
+    critics. 0: off (the default, the paper's target). A remedy of issue 25."""
     critic_prior_scale: float = 0.0
     """beta of randomized prior functions (Osband, Aslanides and Cassirer, NeurIPS 2018): every
     critic k (and its target) computes Q_k = f_k + beta * p_k, with p_k a network of the

@@ -1,5 +1,5 @@
 """The critics' Bellman targets (SPEC §3): the randomized ensemble target, each member's own
-target, and SUNRISE's weighted backup.
+target, SUNRISE's weighted backup, and the optimistic backup (issue 25).
 
 :func:`bellman_targets` reads the learner's networks and draws from its generators; it
 changes nothing else. A seed-axis batch (``reward`` ``[S, B]``) gives ``y`` ``[S, N, B]``.
@@ -56,11 +56,30 @@ def bellman_targets(
     else:
         next_q = _own_q(learner, batch, next_a, first_critic, rows)
         entropy = own_entropy
+    weight = _backup_weight(learner, next_q)
+    if c.backup_optimism > 0:
+        sigma = next_state_sigma(learner, batch, next_a, rows).view(seeds, 1, 1, batch_size)
+        next_q = fm.optimistic_next_value(next_q, sigma, c.backup_optimism)
     y = fm.randomized_ensemble_target(
         batch.reward.unsqueeze(1), batch.terminated.unsqueeze(1), c.gamma,
         next_q.transpose(0, 1), entropy.transpose(0, 1),
     )  # fmt: skip
-    return y, _backup_weight(learner, next_q)
+    return y, weight
+
+
+def next_state_sigma(
+    learner: EnsembleLearner, batch: Batch, next_a: Tensor, rows: Sequence[int] | None
+) -> Tensor:
+    """``sigma(s')`` of the optimistic backup (``backup_optimism``): the std (eq. 3, 1/E) of
+    every target critic of a seed at ``s'`` and the mean of its members' next actions,
+    ``[S, B]``."""
+    n, e = learner.n, learner.num_critics
+    seeds, batch_size = batch.reward.shape
+    mean_a = next_a.reshape(seeds, n, batch_size, -1).mean(1)  # [S, B, A]
+    acts = mean_a.unsqueeze(1).expand(-1, e, -1, -1).reshape(seeds * e, batch_size, -1)
+    index = None if rows is None else learner.blocks(rows, e)
+    q = learner.target_fn(learner.per_seed(batch.next_obs, e), acts, index=index)
+    return fm.ensemble_mean_var(q.view(seeds, e, batch_size), dim=1)[1].sqrt()
 
 
 def _pool_q(

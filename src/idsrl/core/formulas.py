@@ -169,6 +169,20 @@ def randomized_ensemble_target(
     return reward + gamma * (1.0 - terminated) * soft_value
 
 
+def optimistic_next_value(next_q: Tensor, sigma: Tensor, beta: float) -> Tensor:
+    """The optimistic backup (issue 25; not in the paper): ``Qbar_j(s',a') + beta * sigma(s')``.
+
+    ``sigma`` is the ensemble's std at the next state (eq. 3's, 1/E: every target critic at
+    one action of ``s'``), broadcast to ``next_q``; added before the min of the SPEC §3
+    target, it adds ``gamma * beta * sigma(s')`` to every target (a disagreement bonus
+    carried by the backup to the actions that lead to uncertain states). ``beta = 0`` returns
+    ``next_q`` itself.
+    """
+    if beta == 0:
+        return next_q
+    return next_q + beta * sigma
+
+
 def target_variance(targets: Tensor) -> Tensor:
     """SPEC §4: ``v`` = mean over the batch of the variance (1/N) across members of ``y_i``.
 

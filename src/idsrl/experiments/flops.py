@@ -69,6 +69,8 @@ class Shapes:
     """kappa > 0 evaluates every critic at every member's actions, as actor_q='mean' does."""
     uniform_candidates: int = 0
     """M uniform candidates the ids rule judges beside the actors' K."""
+    backup_optimism: float = 0.0
+    """beta_b > 0 evaluates every target critic at one next action per transition."""
 
     @classmethod
     def of(cls, config: Config, obs_dim: int, act_dim: int) -> Shapes:
@@ -78,7 +80,7 @@ class Shapes:
         return cls(obs_dim, act_dim, tuple(c.hidden_sizes), c.batch_size, c.num_members,
                    c.critics_per_member, c.target_subset, c.actor_q, c.explore,
                    c.candidates_per_actor, c.actor_optimism,
-                   c.uniform_candidates)  # fmt: skip
+                   c.uniform_candidates, c.backup_optimism)  # fmt: skip
 
     @property
     def critics(self) -> int:
@@ -99,11 +101,13 @@ def critic_update_flops(s: Shapes) -> int:
     Actor forward at ``s'`` (N x B rows); target critics forward over the |M| subset critics
     at each of the N members' next actions (|M| x N x B rows, for both target pools); online
     critics forward and backward with weight gradients (E x B rows, E = N * critics per
-    member).
+    member); with ``backup_optimism > 0`` every target critic at one next action too (E x B
+    rows).
     """
     rows = s.critics * s.batch
     return (
-        mlp_forward_flops(s.actor_sizes, s.members * s.batch)
+        (mlp_forward_flops(s.critic_sizes, rows) if s.backup_optimism > 0 else 0)
+        + mlp_forward_flops(s.actor_sizes, s.members * s.batch)
         + mlp_forward_flops(s.critic_sizes, s.target_subset * s.members * s.batch)
         + mlp_forward_flops(s.critic_sizes, rows)
         + mlp_backward_flops(s.critic_sizes, rows, weight_grads=True, input_grad=False)
