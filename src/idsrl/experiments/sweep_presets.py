@@ -101,6 +101,16 @@ PRESETS: dict[str, dict[str, Any]] = {
                 steps=50_000,
                 overrides=_MOUNTAINCAR,
             ),
+            # The rule's second half: a remedy that solves more seeds than ids may become
+            # the default only if it does no worse on dense Hopper-v5 (3 seeds, 50K,
+            # scripts/learning_check.py), both arms run here at the same precision.
+            dict(
+                algos=["ids", "ids-apart"],
+                envs=["Hopper-v5"],
+                seeds=[0, 1, 2],
+                steps=50_000,
+                overrides=_STUDY_50K,
+            ),
             # Stage 2: the sparse cartpole swing-up under an action cost.
             dict(
                 algos=["ids", "sac", "sac-pink"],
