@@ -102,8 +102,11 @@ def test_batch_greedy_rows_equal_single_observations(trained: tuple[Agent, Path]
     assert np.array_equal(agent.act(torch.from_numpy(obs)), batch)
     assert np.array_equal(agent.act(obs.astype(np.float64)), batch)
     assert np.array_equal(agent.act(obs.tolist()), batch)
-    # A batch of one is a batch: [1, act_dim].
-    assert np.array_equal(agent.act(obs[:1]), batch[:1])
+    # A batch of one is a batch: [1, act_dim], the single observation's answer (compared
+    # with that, not with row 0 of the wider batch: kernels differ by batch size per CPU).
+    one = agent.act(obs[:1])
+    assert one.shape == (1, ACT_DIM)
+    assert np.array_equal(one, single[:1])
 
 
 @pytest.mark.parametrize("algo", ["ids", "sunrise"])
