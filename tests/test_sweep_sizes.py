@@ -8,7 +8,14 @@ from pathlib import Path
 import pytest
 
 from idsrl.cli import main
-from idsrl.experiments.sweep_sizes import Finished, describe, estimate, read_finished, summary
+from idsrl.experiments.sweep_sizes import (
+    Finished,
+    describe,
+    estimate,
+    pool_minutes,
+    read_finished,
+    summary,
+)
 
 
 def _done(path: str, steps: int, minutes: float, dtype: str = "float32") -> Finished:
@@ -56,10 +63,21 @@ def test_the_summary_adds_up_the_runs_and_names_the_cpus() -> None:
     a = estimate(("Hopper-v5", "ids", "seed3"), 100, "float32", DONE)
     b = estimate(("Hopper-v5", "sac", "seed1"), 100, "float32", DONE)
     text = summary([a, b, None], DONE, workers=2)
-    # (90 + 40) min = 2.2 h in all, 1.1 h on two workers.
-    assert text.startswith("2 runs left ~2.2 h of training in all, ~1.1 h on 2 workers")
+    # (90 + 40) min = 2.2 h in all; on two workers the 90-minute run is the wall clock.
+    assert text.startswith("2 runs left ~2.2 h of training in all, ~1.5 h on 2 workers")
     assert "(CPUs: AMD EPYC AVX2)" in text and text.endswith("1 more with nothing to size them by")
     assert summary([], DONE, workers=1) == "nothing left to train"
+
+
+def test_the_pool_hands_runs_out_in_listing_order_to_the_first_free_worker() -> None:
+    # Two workers: 60 | 30 then 30 -> 60 min; 30 | 30 then 60 -> 90 min; one run is its own.
+    assert pool_minutes([60.0, 30.0, 30.0], 2) == 60.0
+    assert pool_minutes([30.0, 30.0, 60.0], 2) == 90.0
+    assert pool_minutes([40.0], 4) == 40.0
+    # One worker: the total; more workers than runs: the longest.
+    assert pool_minutes([10.0, 20.0, 5.0], 1) == 35.0
+    assert pool_minutes([10.0, 20.0, 5.0], 8) == 20.0
+    assert pool_minutes([], 2) == 0.0
 
 
 def test_read_finished_takes_the_last_row_and_the_recorded_cpu(tmp_path: Path) -> None:
@@ -100,9 +118,9 @@ def test_the_dry_run_lists_each_new_run_with_its_estimate(
     assert lines[str(out / "Pendulum-v1/sac/seed1")].endswith("~3 min (cell, 1 run)")
     unsized = "? min (no finished run of its algorithm)"
     assert lines[str(out / "Pendulum-v1/ids/seed1")].endswith(unsized)
-    # 3 min in all is 0.05 h, 0.025 h on each of two workers.
+    # 3 min in all is 0.05 h, on two workers too (one run).
     assert (
-        "1 run left ~0.1 h of training in all, ~0.0 h on 2 workers, at the pace of 1 "
+        "1 run left ~0.1 h of training in all, ~0.1 h on 2 workers, at the pace of 1 "
         "finished run (CPUs: unrecorded); 2 more with nothing to size them by"
     ) in printed
     assert not out.exists()

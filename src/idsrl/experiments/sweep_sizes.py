@@ -15,6 +15,7 @@ lone run.
 
 from __future__ import annotations
 
+import heapq
 import json
 import statistics
 from collections.abc import Sequence
@@ -116,9 +117,20 @@ def describe(found: Estimate | None) -> str:
     return f"~{found.minutes:.0f} min ({found.basis}, {runs}{other})"
 
 
+def pool_minutes(minutes: Sequence[float], workers: int) -> float:
+    """The wall-clock minutes of runs of ``minutes`` each on ``workers`` workers, handed out
+    in listing order, each to the first worker that is free (as the sweep's pool does): the
+    last one's end. Never less than the longest run, nor than the total over the workers."""
+    free = [0.0] * max(1, workers)
+    for each in minutes:
+        start = heapq.heappop(free)
+        heapq.heappush(free, start + each)
+    return max(free)
+
+
 def summary(estimates: Sequence[Estimate | None], done: Sequence[Finished], workers: int) -> str:
-    """The listing's last line: the unfinished runs' total, ideally spread over ``workers``,
-    and the CPUs of the finished runs it is judged by."""
+    """The listing's last line: the unfinished runs' total, their wall clock on ``workers``
+    (:func:`pool_minutes`), and the CPUs of the finished runs it is judged by."""
     known = [e.minutes for e in estimates if e is not None]
     if not estimates:
         return "nothing left to train"
@@ -128,7 +140,8 @@ def summary(estimates: Sequence[Estimate | None], done: Sequence[Finished], work
     cpus = ", ".join(sorted({d.cpu for d in done}))
     text = (
         f"{_count(len(known), 'run')} left ~{hours:.1f} h of training in all, "
-        f"~{hours / workers:.1f} h on {_count(workers, 'worker')}, at the pace of "
+        f"~{pool_minutes(known, workers) / 60.0:.1f} h on {_count(workers, 'worker')}, "
+        "at the pace of "
         f"{_count(len(done), 'finished run')} (CPUs: {cpus})"
     )
     missing = len(estimates) - len(known)
