@@ -75,6 +75,7 @@ def test_ids_shares_and_terms_by_hand(critic_values: list[list[list[float]]]) ->
     assert got["pick_lcb_share"] == 3 / 4  # Q2, Q3, Q3
     assert got["pick_sigma_share"] == 1 / 4  # Q1
     assert got["pick_mean_share"] == 2 / 4  # Q1, Q2
+    assert got["pick_repeat_share"] == 1 / 4  # member 2 twice; the first pick repeats none
     assert got["cand_sigma"] == pytest.approx((1 + 1 / 3 + 3 + 3) / 4)
     assert got["cand_abs_mu"] == pytest.approx((7 / 3 + 5 / 3 + 7 + 7) / 4)
     assert got["ids_delta2"] == pytest.approx((16 + 0 + 81 + 81) / 4)
@@ -95,6 +96,7 @@ def test_ucb_shares_by_hand(critic_values: list[list[list[float]]]) -> None:
     assert got["pick_lcb_share"] == 1 / 3  # Q2 (lower bound mu - 1*sigma)
     assert got["pick_sigma_share"] == 2 / 3  # Q1, Q3
     assert got["pick_mean_share"] == 1.0
+    assert got["pick_repeat_share"] == 0.0  # members 1, 0, 1
     assert got["cand_sigma"] == pytest.approx((1 + 1 / 3 + 3) / 3)
     assert got["cand_abs_mu"] == pytest.approx((7 / 3 + 5 / 3 + 7) / 3)
     for name in ("ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all", "ids_scale"):
@@ -189,6 +191,33 @@ def test_diagnostics_are_checkpointed_and_drained(critic_values: list[list[list[
     old = make_learner("ids", num_members=3)
     old.load_state_dict(state)
     assert old.acting_stats.policy_steps == 0 and old.running_scale.count == 0
+
+
+def test_pick_repeat_share_outlives_the_window_and_the_checkpoint(
+    critic_values: list[list[list[float]]],
+) -> None:
+    learner = make_learner("ids", num_members=3, ids_lambda=1.0, ids_eta=10.0)
+    critic_values += [Q1, Q1, Q1]
+    assert act(learner, 2) == [1, 1]
+    assert learner.peek_stats()["pick_repeat_share"] == 1 / 2
+    learner.drain_stats()
+    # The new window's first step is compared with the last step of the one before.
+    assert act(learner, 1) == [1]
+    assert learner.peek_stats()["pick_repeat_share"] == 1.0
+    other = make_learner("ids", num_members=3, ids_lambda=1.0, ids_eta=10.0)
+    other.load_state_dict(learner.state_dict())
+    other.drain_stats()
+    critic_values += [Q2, Q1]
+    assert act(other, 1) == [0]
+    assert other.peek_stats()["pick_repeat_share"] == 0.0  # member 0 after member 1
+    assert act(learner, 1) == [1]
+    assert learner.peek_stats()["pick_repeat_share"] == 1.0
+
+
+def test_the_pick_source_is_the_member_or_the_uniform_candidates() -> None:
+    # N = 3 members, k = 2 candidates each (indices 0-5, member-major), uniform from 6 on.
+    sources = [int(acting._pick_source(torch.tensor(i), 2, 3)) for i in range(10)]
+    assert sources == [0, 0, 1, 1, 2, 2, 3, 3, 3, 3]
 
 
 def test_host_stats_weight_each_column_by_its_own_steps() -> None:

@@ -142,7 +142,8 @@ def explore_actions(
             if training:
                 s = scale if isinstance(scale, Tensor) else None
                 first_uniform = learner.n * c.candidates_per_actor if c.uniform_candidates else None
-                _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i],
+                source = _pick_source(chosen[i], c.candidates_per_actor, learner.n)
+                _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i], source,
                                c.ids_lambda, (delta, info), s, first_uniform)  # fmt: skip
     elif c.explore == "ucb":
         props = _candidates(learner, obs, 1, noise)
@@ -152,7 +153,7 @@ def explore_actions(
             if training:
                 mu, var = fm.ensemble_mean_var(q[i], dim=0)
                 _record_choice(learner.seed_acting[i], c.ids_eta, mu, var, chosen[i],
-                               c.ucb_lambda)  # fmt: skip
+                               chosen[i], c.ucb_lambda)  # fmt: skip
     else:
         raise ValueError(f"unknown exploration rule {c.explore!r}")
     actions = torch.stack([props.actions[i, chosen[i]] for i in range(seeds)])
@@ -179,19 +180,27 @@ def _record_policy(
     stats.add_policy(torch.stack(values))
 
 
+def _pick_source(chosen: Tensor, k: int, n: int) -> Tensor:
+    """Where candidate ``chosen`` (member-major, ``k`` a member) came from: its member
+    ``0..n-1``, or ``n`` for any of the uniform candidates that follow the actors' ones."""
+    return torch.div(chosen, k, rounding_mode="floor").clamp_max(n)
+
+
 def _record_choice(
     stats: ActingStats,
     eta: float,
     mu: Tensor,
     var: Tensor,
     chosen: Tensor,
+    source: Tensor,
     lam: float,
     ids_terms: tuple[Tensor, Tensor] | None = None,
     scale: Tensor | None = None,
     first_uniform: int | None = None,
 ) -> None:
     """What one IDS or UCB step chose among its candidates (``acting_stats.CHOICE_FIELDS``):
-    ``mu`` and ``var`` of eq. 3 ``[K]``, the pick, the rule's lambda; for IDS (weight
+    ``mu`` and ``var`` of eq. 3 ``[K]``, the pick and its source (:func:`_pick_source`: is it
+    the previous step's, ``pick_repeat_share``), the rule's lambda; for IDS (weight
     ``eta``) its ``Delta`` and ``I`` of every candidate (in units of s under ``--ids-scale
     sigma``), that s, and whether the pick was a uniform candidate (those from index
     ``first_uniform`` on, under ``--uniform-candidates``)."""
@@ -202,6 +211,7 @@ def _record_choice(
         fm.picks_a_maximum(mu, chosen),
         sigma.mean(),
         mu.abs().mean(),
+        stats.repeats(source).to(mu.dtype),
     ]
     if ids_terms is not None:
         d2, eta_info = ids_terms[0].pow(2), eta * ids_terms[1]

@@ -23,12 +23,12 @@ from idsrl.core import formulas as fm
 #: Averaged over the window's behaviour steps after ``learning_starts`` (every algorithm).
 #: ``member_spread`` (last) applies only where N > 1.
 POLICY_FIELDS = ("policy_entropy", "policy_std", "action_abs", "member_spread")
-#: Averaged over the window's IDS or UCB steps. The first five apply to both rules, the
+#: Averaged over the window's IDS or UCB steps. The first six apply to both rules, the
 #: ``ids_`` ones to IDS only, ``ids_scale`` only under ``--ids-scale sigma`` and
 #: ``pick_uniform_share`` only under ``--uniform-candidates M`` (M > 0).
 CHOICE_FIELDS = (
     "pick_lcb_share", "pick_sigma_share", "pick_mean_share", "cand_sigma", "cand_abs_mu",
-    "ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all", "ids_scale",
+    "pick_repeat_share", "ids_delta2", "ids_delta2_all", "ids_info", "ids_info_all", "ids_scale",
     "pick_uniform_share",
 )  # fmt: skip
 #: The steps each group averages over, also columns of metrics.csv.
@@ -52,14 +52,16 @@ def _applying(config: Config) -> tuple[int, tuple[str, ...]]:
             absent.add("pick_uniform_share")
         choice = tuple(name for name in CHOICE_FIELDS if name not in absent)
     elif config.explore == "ucb":
-        choice = CHOICE_FIELDS[:5]
+        choice = CHOICE_FIELDS[:6]
     else:
         choice = ()
     return policy, choice
 
 
 class ActingStats:
-    """Running sums of the behaviour steps' diagnostics, on the device, with host counts."""
+    """Running sums of the behaviour steps' diagnostics, on the device, with host counts,
+    and the source of the last pick (``pick_repeat_share``), which outlives a window:
+    :meth:`next_window`."""
 
     def __init__(self, config: Config, device: torch.device) -> None:
         self.policy_len, self.choice_names = _applying(config)
@@ -68,6 +70,23 @@ class ActingStats:
         self.choice = torch.zeros(self.choice_len, device=device)
         self.policy_steps = 0
         self.choice_steps = 0
+        # -1: no pick yet (the run's first choice step repeats nothing).
+        self.last_source = torch.full((), -1, dtype=torch.long, device=device)
+
+    def repeats(self, source: Tensor) -> Tensor:
+        """1.0 if this choice step's pick came from the same source as the previous one's
+        (a member's candidates, or the uniform ones), else 0.0; remembers ``source``. On
+        the device: no host sync."""
+        same = (source == self.last_source).to(torch.float32)
+        self.last_source = source.detach().clone()
+        return same
+
+    def next_window(self, config: Config) -> ActingStats:
+        """Empty sums for the next metrics window, keeping the last pick's source, so that a
+        window's first step is compared with the step before it."""
+        fresh = ActingStats(config, self.policy.device)
+        fresh.last_source = self.last_source
+        return fresh
 
     def add_policy(self, values: Tensor) -> None:
         """One behaviour step's values of the applying :data:`POLICY_FIELDS`."""
@@ -101,7 +120,8 @@ class ActingStats:
 
     def state_dict(self) -> dict[str, Any]:
         return {"policy": self.policy.cpu(), "choice": self.choice.cpu(),
-                "policy_steps": self.policy_steps, "choice_steps": self.choice_steps}  # fmt: skip
+                "policy_steps": self.policy_steps, "choice_steps": self.choice_steps,
+                "last_source": self.last_source.cpu()}  # fmt: skip
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         device = self.policy.device
@@ -109,6 +129,8 @@ class ActingStats:
         self.choice = state["choice"].to(device)
         self.policy_steps = int(state["policy_steps"])
         self.choice_steps = int(state["choice_steps"])
+        if "last_source" in state:  # checkpoints before pick_repeat_share: no pick yet
+            self.last_source = state["last_source"].to(device)
 
 
 class RunningScale:

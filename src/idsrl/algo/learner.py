@@ -287,7 +287,7 @@ class EnsembleLearner:
         """:meth:`peek_stats` of the first seed, then reset every seed's sums."""
         out = self.peek_stats()
         self.stats = UpdateStats.zeros(self.s, self.device)
-        self.seed_acting = [ActingStats(self.config, self.device) for _ in self.seeds]
+        self.seed_acting = [acting.next_window(self.config) for acting in self.seed_acting]
         return out
 
     # --- persistence (idsrl.algo.persistence): one format, a seed as a lone run ------------
