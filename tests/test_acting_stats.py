@@ -4,6 +4,7 @@ against values computed by hand."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Iterator
 
@@ -12,7 +13,7 @@ import pytest
 import torch
 
 from idsrl.algo import acting
-from idsrl.algo.acting_stats import CHOICE_FIELDS, COLUMNS, POLICY_FIELDS
+from idsrl.algo.acting_stats import CHOICE_FIELDS, COLUMNS, POLICY_FIELDS, ActingStats
 from idsrl.algo.config import Config, resolve
 from idsrl.algo.learner import EnsembleLearner
 from idsrl.training.evaluation import HostStats
@@ -212,6 +213,32 @@ def test_pick_repeat_share_outlives_the_window_and_the_checkpoint(
     assert other.peek_stats()["pick_repeat_share"] == 0.0  # member 0 after member 1
     assert act(learner, 1) == [1]
     assert learner.peek_stats()["pick_repeat_share"] == 1.0
+
+
+def test_action_sign_repeat_by_hand() -> None:
+    stats = ActingStats(resolve(Config(algo="sac", env="Pendulum-v1")), CPU)
+    steps = [[0.5, -0.2], [0.1, 0.3], [-0.4, 0.9], [-0.1, 0.2]]
+    got = [float(stats.sign_repeats(torch.tensor(a))) for a in steps]
+    # First step: nothing before it; then signs (+,-)->(+,+): 1 of 2; (+,+)->(-,+): 1 of 2;
+    # (-,+)->(-,+): both.
+    assert got == [0.0, 0.5, 0.5, 1.0]
+    # A new window keeps the last action; a checkpoint does too.
+    fresh = stats.next_window(resolve(Config(algo="sac", env="Pendulum-v1")))
+    assert float(fresh.sign_repeats(torch.tensor([-1.0, 1.0]))) == 1.0
+    other = ActingStats(resolve(Config(algo="sac", env="Pendulum-v1")), CPU)
+    other.load_state_dict(fresh.state_dict())
+    assert float(other.sign_repeats(torch.tensor([1.0, 1.0]))) == 0.5
+
+
+@pytest.mark.parametrize("algo", ["ids", "sac", "sunrise"])
+def test_action_sign_repeat_of_the_executed_actions(algo: str) -> None:
+    learner = make_learner(algo)
+    gen = torch.Generator().manual_seed(1)
+    actions = [acting.explore_action(learner, torch.randn(OBS, generator=gen), training=True)
+               for _ in range(3)]  # fmt: skip
+    same = [float((torch.sign(b) == torch.sign(a)).float().mean())
+            for a, b in itertools.pairwise(actions)]  # fmt: skip
+    assert learner.peek_stats()["action_sign_repeat"] == pytest.approx(sum(same) / 3)
 
 
 def test_the_pick_source_is_the_member_or_the_uniform_candidates() -> None:

@@ -174,6 +174,7 @@ def _record_policy(
         fm.entropy_estimate(pre_tanh, mean, log_std).mean(),
         log_std.exp().mean(),
         action.abs().mean(),
+        stats.sign_repeats(action),
     ]
     if n > 1:
         values.append(fm.action_spread(torch.tanh(mean[:, 0])))

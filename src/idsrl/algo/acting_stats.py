@@ -22,7 +22,8 @@ from idsrl.core import formulas as fm
 
 #: Averaged over the window's behaviour steps after ``learning_starts`` (every algorithm).
 #: ``member_spread`` (last) applies only where N > 1.
-POLICY_FIELDS = ("policy_entropy", "policy_std", "action_abs", "member_spread")
+POLICY_FIELDS = ("policy_entropy", "policy_std", "action_abs", "action_sign_repeat",
+                 "member_spread")  # fmt: skip
 #: Averaged over the window's IDS or UCB steps. The first six apply to both rules, the
 #: ``ids_`` ones to IDS only, ``ids_scale`` only under ``--ids-scale sigma`` and
 #: ``pick_uniform_share`` only under ``--uniform-candidates M`` (M > 0).
@@ -60,8 +61,8 @@ def _applying(config: Config) -> tuple[int, tuple[str, ...]]:
 
 class ActingStats:
     """Running sums of the behaviour steps' diagnostics, on the device, with host counts,
-    and the source of the last pick (``pick_repeat_share``), which outlives a window:
-    :meth:`next_window`."""
+    and the last executed action and pick's source (``action_sign_repeat``,
+    ``pick_repeat_share``), which outlive a window: :meth:`next_window`."""
 
     def __init__(self, config: Config, device: torch.device) -> None:
         self.policy_len, self.choice_names = _applying(config)
@@ -70,8 +71,17 @@ class ActingStats:
         self.choice = torch.zeros(self.choice_len, device=device)
         self.policy_steps = 0
         self.choice_steps = 0
-        # -1: no pick yet (the run's first choice step repeats nothing).
+        # -1 and None: no pick, no action yet (the run's first step repeats nothing).
         self.last_source = torch.full((), -1, dtype=torch.long, device=device)
+        self.last_action: Tensor | None = None
+
+    def sign_repeats(self, action: Tensor) -> Tensor:
+        """The share of the executed ``action``'s dimensions whose sign is the previous
+        behaviour step's (0.0 at the first step); remembers ``action``. On the device."""
+        last, self.last_action = self.last_action, action.detach().clone()
+        if last is None:
+            return torch.zeros((), dtype=action.dtype, device=action.device)
+        return (torch.sign(action) == torch.sign(last)).to(action.dtype).mean()
 
     def repeats(self, source: Tensor) -> Tensor:
         """1.0 if this choice step's pick came from the same source as the previous one's
@@ -85,7 +95,7 @@ class ActingStats:
         """Empty sums for the next metrics window, keeping the last pick's source, so that a
         window's first step is compared with the step before it."""
         fresh = ActingStats(config, self.policy.device)
-        fresh.last_source = self.last_source
+        fresh.last_source, fresh.last_action = self.last_source, self.last_action
         return fresh
 
     def add_policy(self, values: Tensor) -> None:
@@ -119,9 +129,10 @@ class ActingStats:
         return out
 
     def state_dict(self) -> dict[str, Any]:
+        last_action = None if self.last_action is None else self.last_action.cpu()
         return {"policy": self.policy.cpu(), "choice": self.choice.cpu(),
                 "policy_steps": self.policy_steps, "choice_steps": self.choice_steps,
-                "last_source": self.last_source.cpu()}  # fmt: skip
+                "last_source": self.last_source.cpu(), "last_action": last_action}  # fmt: skip
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         device = self.policy.device
@@ -131,6 +142,8 @@ class ActingStats:
         self.choice_steps = int(state["choice_steps"])
         if "last_source" in state:  # checkpoints before pick_repeat_share: no pick yet
             self.last_source = state["last_source"].to(device)
+        last = state.get("last_action")
+        self.last_action = None if last is None else last.to(device)
 
 
 class RunningScale:
