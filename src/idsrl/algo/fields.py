@@ -170,9 +170,10 @@ class AlgoConfig:
     'own': min over a random subset of the member's own critics (SAC twin-min, REDQ, SUNRISE).
     A remedy of issue 25 for ids: 'own' with target_subset 1 and bootstrap_prob 0.5 keeps
     the members apart on MountainCarContinuous-v0 (the information term then decides half
-    the picks or more) and solved seeds 1 and 2 of 0-2 in 50K steps (first at 12.5K and
-    15K; today's ids: 0 of 5; docs/results/exploration/); seeds 3-4 and dense Hopper-v5
-    (the rule's second half) are not measured, so the ids preset keeps 'ensemble'."""
+    the picks or more) and solved 2 of 5 seeds in 50K steps (seeds 1 and 2, first at 12.5K
+    and 15K; today's ids: 0 of 5, one-sided Fisher p = 0.22; docs/results/exploration/);
+    dense Hopper-v5 (the rule's second half) is not measured, so the ids preset keeps
+    'ensemble'."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
