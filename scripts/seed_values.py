@@ -53,7 +53,7 @@ def main() -> None:
         action="append",
         required=True,
         metavar=("NAME", "DIR"),
-        help="a task's name and its seed<k>/ runs",
+        help="a task's name and its seed<k>/ runs, or one seed<k>/ run itself",
     )
     parser.add_argument("--steps", nargs="+", type=int, required=True)
     parser.add_argument("--columns", nargs="+", required=True, help="metrics.csv columns")
@@ -73,6 +73,8 @@ def main() -> None:
     for name, directory in args.task:
         runs = sorted((p for p in Path(directory).glob("seed*")
                        if (p / "metrics.csv").is_file()), key=seed_number)  # fmt: skip
+        if (Path(directory) / "metrics.csv").is_file():  # one run's own directory
+            runs = [Path(directory)]
         if not runs:
             raise SystemExit(f"{directory} holds no seed<k>/metrics.csv")
         seeds[name] = " / ".join(str(seed_number(r)) for r in runs)
