@@ -77,18 +77,18 @@ class ActingStats:
 
     def sign_repeats(self, action: Tensor) -> Tensor:
         """The share of the executed ``action``'s dimensions whose sign is the previous
-        behaviour step's (0.0 at the first step); remembers ``action``. On the device."""
-        last, self.last_action = self.last_action, action.detach().clone()
+        behaviour step's (0.0 at the first step); remembers ``action`` (a reference: acting
+        never writes into the actions it returns). On the device."""
+        last, self.last_action = self.last_action, action
         if last is None:
             return torch.zeros((), dtype=action.dtype, device=action.device)
         return (torch.sign(action) == torch.sign(last)).to(action.dtype).mean()
 
     def repeats(self, source: Tensor) -> Tensor:
-        """1.0 if this choice step's pick came from the same source as the previous one's
-        (a member's candidates, or the uniform ones), else 0.0; remembers ``source``. On
-        the device: no host sync."""
-        same = (source == self.last_source).to(torch.float32)
-        self.last_source = source.detach().clone()
+        """True if this choice step's pick came from the same source as the previous one's
+        (a member's candidates, or the uniform ones); remembers ``source``. On the device:
+        no host sync."""
+        same, self.last_source = source == self.last_source, source
         return same
 
     def next_window(self, config: Config) -> ActingStats:
