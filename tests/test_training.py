@@ -78,6 +78,10 @@ def test_training_reaches_updates_and_logs_finite_metrics(trained) -> None:
     with open(out / "metrics.csv") as handle:
         written = list(csv.DictReader(handle))
     assert len(written) == 2 and list(written[0]) == METRIC_FIELDS
+    # Pendulum's box (cos, sin, angular velocity) has a grid: the stored observations fill
+    # more of it as the run goes on, and never all of it in 300 steps.
+    coverage = [r["visit_coverage"] for r in rows]
+    assert 0.0 < coverage[0] <= coverage[1] < 1.0
     for row in written:
         for key, value in row.items():
             if key.startswith("train_") and key != "train_episodes":

@@ -181,17 +181,20 @@ def metrics_row(
     wall_time: float,
     steps_per_s: float,
     stats: HostStats,
+    coverage: float = math.nan,
 ) -> dict[str, float]:
     """One row: the evaluation at ``step``; the mean return (as the env gives it, and dense)
     of the last :data:`TRAIN_RETURN_WINDOW` finished training episodes (NaN before the first;
-    fewer while there are fewer); the training wall time and rate; the learner's
-    statistics."""
+    fewer while there are fewer); the share of the observation grid the training has visited
+    (``coverage``, :mod:`idsrl.training.coverage`; NaN where there is none); the training
+    wall time and rate; the learner's statistics."""
     row: dict[str, float] = {"step": float(step), **evaluation}
     for name, returns in (("train_return_mean", train_returns),
                           ("train_dense_return_mean", train_dense_returns)):  # fmt: skip
         recent = returns[-TRAIN_RETURN_WINDOW:]
         row[name] = float(np.mean(recent)) if len(recent) else math.nan
     row["train_episodes"] = float(len(train_returns))
+    row["visit_coverage"] = coverage
     row["wall_time"] = wall_time
     row["env_steps_per_s"] = steps_per_s
     row.update(stats.row())

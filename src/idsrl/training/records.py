@@ -35,7 +35,7 @@ from idsrl.training.evaluation import solved_step
 METRIC_FIELDS = [
     "step", "eval_return_mean", "eval_return_std", "eval_dense_return_mean",
     "eval_dense_return_std", "eval_length_mean", "train_return_mean",
-    "train_dense_return_mean", "train_episodes",
+    "train_dense_return_mean", "train_episodes", "visit_coverage",
     "wall_time", "env_steps_per_s", "utd", "target_var", "critic_loss", "actor_loss",
     "alpha_loss", "alpha", "q_mean", "q_std", "critic_updates", "actor_updates",
     "alpha_min", "alpha_max", *COLUMNS,

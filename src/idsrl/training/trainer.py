@@ -40,6 +40,7 @@ from idsrl.core.precision import announce_precision, precision_mode, resolve_mat
 from idsrl.core.seeding import seed_globals
 from idsrl.envs import ActionScaler, build_env, env_dims
 from idsrl.errors import NonFiniteError
+from idsrl.training.coverage import VisitGrid, buffer_coverage
 from idsrl.training.evaluation import (
     HostStats,
     dense_reward,
@@ -96,6 +97,8 @@ class Trainer:
             for s in self.seeds
         ]  # fmt: skip
         self.replay = SeedReplay(self.buffers)
+        # The observation grid of visit_coverage (None for a space it does not fit).
+        self.grid = VisitGrid.for_space(self.envs[0].observation_space, self.device)
         self.runs = [
             RunState(c, env, self.learner, buffer, index=i)
             for i, (c, env, buffer) in enumerate(
@@ -231,9 +234,11 @@ class Trainer:
             self._guarded(i, self.guards[i].check_evaluation, evaluation)
             steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
             rate = steps / self._row_time if self._row_time else 0.0  # this run's steps
+            buffer = self.buffers[i]
+            coverage = buffer_coverage(self.grid, buffer.fields()["obs"][: len(buffer)])
             rows.append(metrics_row(run.step, evaluation, run.train_returns,
                                     run.train_dense_returns, run.elapsed, rate,
-                                    stats[i]))  # fmt: skip
+                                    stats[i], coverage))  # fmt: skip
             if consume:
                 run.stats = HostStats()
         if consume:
