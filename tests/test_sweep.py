@@ -318,9 +318,11 @@ def test_only_trains_the_runs_its_patterns_pick(
                   if line.split()[0] in ("new", "skip"))  # fmt: skip
     picked = sorted(Path(p).relative_to(out).as_posix() for p, s in listed.items() if s == "new")
     assert picked == ["Pendulum-v1/sac/seed0", "Pendulum-v1/sac/seed1"] and len(listed) == 8
-    # A real sitting trains the picked run only and leaves every other directory alone.
-    assert main([*flags, "--only", "InvertedPendulum-v5/sac/seed0"]) == 0
+    # A real sitting trains the picked run only and leaves every other directory alone;
+    # --no-figures draws no curves.
+    assert main([*flags, "--only", "InvertedPendulum-v5/sac/seed0", "--no-figures"]) == 0
     assert (out / "InvertedPendulum-v5/sac/seed0/metrics.csv").is_file()
+    assert not list(out.rglob("*.png"))
     assert sorted(p.relative_to(out).as_posix() for p in out.glob("*/*/seed*")) == [
         "InvertedPendulum-v5/sac/seed0"
     ]

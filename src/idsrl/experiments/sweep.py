@@ -114,6 +114,10 @@ class SweepArgs:
     they are (empty: every run)."""
     dry_run: bool = False
     """List the runs and their state without training."""
+    figures: bool = True
+    """After training, draw each task's curves.png (and figure.png over several tasks) into
+    the results tree (or OUT without --results); --no-figures leaves the figures as they
+    are, e.g. in a results tree whose README draws its own."""
 
 
 def expand(args: SweepArgs) -> list[Config]:
@@ -252,7 +256,7 @@ def run_sweep(args: SweepArgs) -> list[Config]:
     print(f"{len(configs)} runs, {runs} to train in {len(todo)} processes ({args.backend} "
           "backend)")  # fmt: skip
     if args.dry_run or not todo:
-        if not args.dry_run:
+        if not args.dry_run and args.figures:
             plot_sweep(configs, _variants(args), kept)
         return configs
     from tqdm.auto import tqdm
@@ -271,7 +275,8 @@ def run_sweep(args: SweepArgs) -> list[Config]:
             run_pool(todo, args.workers, threads, report, kept)
     finally:
         bar.close()
-    plot_sweep(configs, _variants(args), kept)
+    if args.figures:
+        plot_sweep(configs, _variants(args), kept)
     return configs
 
 
