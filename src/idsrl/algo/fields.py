@@ -171,9 +171,12 @@ class AlgoConfig:
     A remedy of issue 25 for ids: 'own' with target_subset 1 and bootstrap_prob 0.5 keeps
     the members apart on MountainCarContinuous-v0 (the information term then decides half
     the picks or more) and solved 2 of 5 seeds in 50K steps (seeds 1 and 2, first at 12.5K
-    and 15K; today's ids: 0 of 5, one-sided Fisher p = 0.22; docs/results/exploration/);
-    dense Hopper-v5 (the rule's second half) is not measured, so the ids preset keeps
-    'ensemble'."""
+    and 15K; today's ids: 0 of 5, one-sided Fisher p = 0.22; docs/results/exploration/).
+    On dense Hopper-v5 (the rule's second half, 50K) its critics run away: with one critic
+    per member its own target takes no min over critics, and seed 0's q_mean reached 3522
+    at 50K against today's ids's 249.5 (critic loss 9.3e4 against 308), though its returns
+    were not below ids's yet. So the ids preset keeps 'ensemble'; 'own' with
+    critics_per_member 2 and target_subset 2 (a twin-min per member) is the untried fix."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
