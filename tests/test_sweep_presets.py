@@ -42,22 +42,31 @@ def test_the_exploration_preset_is_the_committed_study(tmp_path: Path) -> None:
 def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     configs = expand(SweepArgs(preset="exploration", out=tmp_path))
     names = list(by_path(configs, tmp_path))
-    assert len(configs) == 3 * 5 + 2 * 5 + 2 * 3 + 3 * 3
+    assert len(configs) == 3 * 5 + 3 * 5 + 3 * 3 + 3 * 3
     assert names[:3] == [f"MountainCarContinuous-v0/{a}/seed0" for a in ("ids", "sac", "sac-pink")]
-    assert {n.split("/")[1] for n in names[15:25]} == {"ids-apart", "ids-apart-prior3"}
-    # The rule's second half: ids and the members-apart remedy on dense Hopper-v5, 50K.
-    hopper = configs[25:31]
-    assert {n.rsplit("/", 1)[0] for n in names[25:31]} == {"Hopper-v5/ids", "Hopper-v5/ids-apart"}
+    remedies = {"ids-apart", "ids-apart-twin", "ids-apart-prior3"}
+    assert {n.split("/")[1] for n in names[15:30]} == remedies
+    # The rule's second half: ids and the members-apart remedies on dense Hopper-v5, 50K.
+    hopper = configs[30:39]
+    assert {n.rsplit("/", 1)[0] for n in names[30:39]} == {
+        "Hopper-v5/ids",
+        "Hopper-v5/ids-apart",
+        "Hopper-v5/ids-apart-twin",
+    }
     assert {(c.env, c.sparsity, c.steps, c.eval_every, c.eval_episodes, c.matmul_dtype)
             for c in hopper} == {("Hopper-v5", None, 50_000, 5000, 10, "float32")}  # fmt: skip
-    assert {n.split("/")[0] for n in names[31:]} == {"cartpole-swingup_sparse-cost0.1"}
-    cartpole = configs[31:]
+    assert {n.split("/")[0] for n in names[39:]} == {"cartpole-swingup_sparse-cost0.1"}
+    cartpole = configs[39:]
     assert {(c.env, c.action_cost, c.steps, c.eval_every) for c in cartpole} == {
         ("dm_control/cartpole-swingup_sparse-v0", 0.1, 100_000, 10_000)
     }
     prior = [c for c in configs if "ids-apart-prior3" in str(c.out)]
     assert {(c.algo, c.target_pool, c.target_subset, c.bootstrap_prob, c.critic_prior_scale)
             for c in prior} == {("ids", "own", 1, 0.5, 3.0)}  # fmt: skip
+    twin = [c for c in configs if "ids-apart-twin" in str(c.out)]
+    settings = {(c.target_pool, c.critics_per_member, c.target_subset, c.bootstrap_prob,
+                 c.critic_prior_scale) for c in twin}  # fmt: skip
+    assert len(twin) == 8 and settings == {("own", 2, 2, 0.5, 0.0)}
     # The arms change ids only where they say: the other fields are the ids preset's.
     assert {c.target_pool for c in configs if c.algo == "ids" and "apart" not in str(c.out)} == {
         "ensemble"

@@ -27,8 +27,9 @@ from the preset (N = 8, beta = 1) at a time, three seeds.
 ``--preset exploration`` is the exploration study of docs/results/exploration/README.md in
 stages: ids, sac and sac-pink on MountainCarContinuous-v0 (5 seeds, 50K steps), the remedies
 as arms of ids (``--arms``: named algorithms, each a preset and changes to it, whose runs go
-under OUT/<task>/<arm>/), then the three on the sparse cartpole swing-up with an action cost
-(3 seeds, 100K steps; the stage names its task directory).
+under OUT/<task>/<arm>/), ids and those arms on dense Hopper-v5 (3 seeds, 50K steps: what a
+remedy costs on a dense task), then the three on the sparse cartpole swing-up with an action
+cost (3 seeds, 100K steps; the stage names its task directory).
 
 Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
 cut off part-way leaves every cell with fewer seeds rather than some cells with none.

@@ -32,9 +32,12 @@ _CARTPOLE_COST = {
     "action_cost": 0.1,
 }
 
-#: The remedies of issue 25 as arms of ids: the members kept apart by data and by target,
-#: and the same with randomized prior functions of scale 3 on every critic.
+#: The remedies of issue 25 as arms of ids: the members kept apart by data and by target;
+#: the same with randomized prior functions of scale 3 on every critic; and the same with
+#: two critics per member and a twin-min in each member's own target (one critic per member
+#: takes no min, and its critics ran away on dense Hopper-v5).
 _APART = {"algo": "ids", "bootstrap_prob": 0.5, "target_pool": "own", "target_subset": 1}
+_APART_TWIN = dict(_APART, critics_per_member=2, target_subset=2)
 
 PRESETS: dict[str, dict[str, Any]] = {
     "figure1": dict(
@@ -83,7 +86,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "exploration": dict(
         sparsities=[0.0],
         overrides={"matmul_dtype": "float32", "tensorboard": False},
-        arms={"ids-apart": _APART, "ids-apart-prior3": dict(_APART, critic_prior_scale=3.0)},
+        arms={
+            "ids-apart": _APART,
+            "ids-apart-prior3": dict(_APART, critic_prior_scale=3.0),
+            "ids-apart-twin": _APART_TWIN,
+        },
         stages=[
             # Stage 1: where white-noise exploration fails, with the correlated-noise control.
             dict(
@@ -95,7 +102,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             ),
             # The remedies of step 5, measured as the rule asks (5 seeds).
             dict(
-                algos=["ids-apart", "ids-apart-prior3"],
+                algos=["ids-apart", "ids-apart-twin", "ids-apart-prior3"],
                 envs=["MountainCarContinuous-v0"],
                 seeds=[0, 1, 2, 3, 4],
                 steps=50_000,
@@ -105,7 +112,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             # the default only if it does no worse on dense Hopper-v5 (3 seeds, 50K,
             # scripts/learning_check.py), both arms run here at the same precision.
             dict(
-                algos=["ids", "ids-apart"],
+                algos=["ids", "ids-apart", "ids-apart-twin"],
                 envs=["Hopper-v5"],
                 seeds=[0, 1, 2],
                 steps=50_000,
