@@ -173,10 +173,12 @@ class AlgoConfig:
     the picks or more) and solved 2 of 5 seeds in 50K steps (seeds 1 and 2, first at 12.5K
     and 15K; today's ids: 0 of 5, one-sided Fisher p = 0.22; docs/results/exploration/).
     On dense Hopper-v5 (the rule's second half, 50K) its critics run away: with one critic
-    per member its own target takes no min over critics, and seed 0's q_mean reached 3522
-    at 50K against today's ids's 249.5 (critic loss 9.3e4 against 308), though its returns
-    were not below ids's yet. So the ids preset keeps 'ensemble'; 'own' with
-    critics_per_member 2 and target_subset 2 (a twin-min per member) is the untried fix."""
+    per member its own target takes no min over critics: q_mean 3522 and 2464 at 50K (seeds
+    0 and 1) against today's ids's 249 and 187, critic loss 9.3e4 and 5.7e4 against 308 and
+    389, though its returns were not below ids's (final 977 and 982 against 781 and 596).
+    So the ids preset keeps 'ensemble'; 'own' with critics_per_member 2 and target_subset 2
+    (a twin-min per member; the exploration preset's arm ids-apart-twin) is the untried
+    fix."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
