@@ -9,8 +9,12 @@ Prints Markdown.
 docs, ``idsrl docs-tables``), with one ``--task NAME --a ... --b ...`` per task to put several
 tasks in one table. Every ± is the sample std over the runs (ddof = 1).
 
-The default rule (issue 11): B may replace A when the 95% interval of ``B - A`` includes 0
-for both return statistics and B's point estimate is not more than 10% below A's.
+The default rule (issue 11, ``--rule equivalent``): B may replace A when the 95% interval of
+``B - A`` includes 0 for both return statistics and B's point estimate is not more than 10% below
+A's. ``--rule no-worse`` (issue 25's "does not do worse") asks only that the interval reach 0 or
+above, so a B that is clearly better passes; ``--max-q-ratio R`` adds a bound on the critics:
+B's final q_mean within R times A's (``idsrl.experiments.rules``). ``--verdict`` prints the
+verdicts under a ``--brief`` table too.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import statistics
 from pathlib import Path
 
 from idsrl.experiments.claims import late_return
+from idsrl.experiments.rules import RULES, q_bound_passes, rule_description, rule_passes
 from idsrl.experiments.stats import bootstrap_mean_difference
 
 RULE_STATISTICS = ("final return", "mean return over evaluations")
@@ -80,6 +85,31 @@ def compared(a_runs: list[Path], b_runs: list[Path]) -> tuple[list[dict[str, flo
     return a, b, [*a, *b], shared
 
 
+def verdicts(a: list[dict[str, float]], b: list[dict[str, float]], labels: list[str], rule: str,
+             max_q_ratio: float | None) -> list[str]:  # fmt: skip
+    """The rule's verdict on the return statistics, and the q_mean bound's when asked."""
+    la, lb = labels
+    ok = []
+    for key in RULE_STATISTICS:
+        xa, xb = [s[key] for s in a], [s[key] for s in b]
+        _, low, high = bootstrap_mean_difference(xa, xb)
+        ok.append(rule_passes(rule, statistics.fmean(xa), statistics.fmean(xb), low, high))
+    lines = [f"{rule_description(rule, la, lb)}: " + ("PASSES" if all(ok) else "FAILS")]
+    if max_q_ratio is not None:
+        qa = statistics.fmean(s["final q_mean"] for s in a)
+        qb = statistics.fmean(s["final q_mean"] for s in b)
+        if math.isnan(qa) or math.isnan(qb):
+            lines.append("q_mean bound: not logged by every run")
+        else:
+            ratio = f"{qb / qa:.2f}" if qa else "n/a"
+            lines.append(
+                f"q_mean bound ({lb}'s mean final q_mean within {max_q_ratio:g}x "
+                f"{la}'s in magnitude; {lb} / {la} = {ratio}): "
+                + ("PASSES" if q_bound_passes(qa, qb, max_q_ratio) else "FAILS")
+            )
+    return lines
+
+
 def brief(args: argparse.Namespace) -> None:
     """One table of the chosen statistics, one row per statistic and pair of groups (task)."""
     la, lb = args.labels
@@ -119,6 +149,11 @@ def brief(args: argparse.Namespace) -> None:
     print(f"mean ± std over the runs (the sample std, ddof = 1); {lb} − {la}: the difference of "
           "the means and its 95% percentile bootstrap interval (10,000 resamples of the runs "
           "of each group, seed 0)." + "".join(" " + n for n in notes))  # fmt: skip
+    if args.verdict:
+        for i, (a, b, _, _) in enumerate(pairs):
+            for line in verdicts(a, b, args.labels, args.rule, args.max_q_ratio):
+                print()
+                print(f"{tasks[i]}: {line}" if tasks else line)
 
 
 def main() -> None:
@@ -156,6 +191,15 @@ def main() -> None:
         "--task, --a and --b per task to put several tasks in one table",
     )
     parser.add_argument("--ratio", action="store_true", help="--brief: add a B / A column")
+    parser.add_argument("--rule", choices=RULES, default="equivalent",
+                        help="the return rule: 'equivalent' (issue 11: the interval includes 0) "
+                        "or 'no-worse' (issue 25: the interval reaches 0 or above)")  # fmt: skip
+    parser.add_argument("--max-q-ratio", type=float, metavar="R",
+                        help="also require B's mean final q_mean within R times A's "
+                        "(in magnitude): a bound on runaway critics")  # fmt: skip
+    parser.add_argument("--verdict", action="store_true",
+                        help="--brief: print the rule's verdict (and the q_mean bound's) "
+                        "under the table")  # fmt: skip
     parser.add_argument("--digits", type=int, default=1, help="--brief: decimals")
     args = parser.parse_args()
     if len(args.a) != len(args.b):
@@ -165,6 +209,10 @@ def main() -> None:
     unknown = [name for name in args.statistics if name not in STATISTICS]
     if unknown:
         parser.error(f"unknown statistic {unknown[0]!r}; known: {'; '.join(STATISTICS)}")
+    if args.max_q_ratio is not None and args.max_q_ratio < 1:
+        parser.error(f"--max-q-ratio must be >= 1, got {args.max_q_ratio:g}")
+    if args.verdict and not args.brief:
+        parser.error("--verdict is for --brief (the full report always prints the verdict)")
     if args.brief:
         if args.plot is not None:
             parser.error("--brief prints a table only: drop --plot")
@@ -186,7 +234,6 @@ def main() -> None:
     print(f"| statistic | {la} mean ± std (n={len(a)}) | {lb} mean ± std (n={len(b)}) "
           f"| {lb} − {la} | 95% bootstrap CI | {lb} / {la} |")  # fmt: skip
     print("|---|---|---|---|---|---|")
-    verdict = []
     for key in a[0]:
         xa, xb = [s[key] for s in a], [s[key] for s in b]
         if any(math.isnan(x) for x in (*xa, *xb)):  # e.g. Q statistics of an SB3 run
@@ -197,14 +244,11 @@ def main() -> None:
         ratio = mb / ma if ma else float("nan")
         print(f"| {key} | {spread(xa, 1)} | {spread(xb, 1)} | {diff:+.1f} "
               f"| [{low:+.1f}, {high:+.1f}] | {ratio:.3f} |")  # fmt: skip
-        if key in RULE_STATISTICS:
-            verdict.append(low <= 0 <= high and ratio >= 0.9)
     print()
     print("(mean ± std over the runs: the sample std, ddof = 1)")
     print()
-    print(f"replacement rule ({lb} may replace {la}: interval includes 0 and {lb} >= 90% of {la}, "
-          "both return statistics): "
-          + ("PASSES" if all(verdict) else "FAILS"))  # fmt: skip
+    for line in verdicts(a, b, args.labels, args.rule, args.max_q_ratio):
+        print(line)
     if args.plot is not None:
         from idsrl.experiments.plot import PlotArgs, plot_curves
 

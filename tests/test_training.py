@@ -82,6 +82,10 @@ def test_training_reaches_updates_and_logs_finite_metrics(trained) -> None:
     # more of it as the run goes on, and never all of it in 300 steps.
     coverage = [r["visit_coverage"] for r in rows]
     assert 0.0 < coverage[0] <= coverage[1] < 1.0
+    # Pendulum's rewards are <= 0, so is max r / (1 - gamma); more stored steps only raise
+    # the largest reward seen.
+    bounds = [r["value_bound"] for r in rows]
+    assert bounds[0] <= bounds[1] <= 0.0 and math.isfinite(bounds[0])
     for row in written:
         for key, value in row.items():
             if key.startswith("train_") and key != "train_episodes":

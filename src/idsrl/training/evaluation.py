@@ -182,12 +182,14 @@ def metrics_row(
     steps_per_s: float,
     stats: HostStats,
     coverage: float = math.nan,
+    bound: float = math.nan,
 ) -> dict[str, float]:
     """One row: the evaluation at ``step``; the mean return (as the env gives it, and dense)
     of the last :data:`TRAIN_RETURN_WINDOW` finished training episodes (NaN before the first;
     fewer while there are fewer); the share of the observation grid the training has visited
     (``coverage``, :mod:`idsrl.training.coverage`; NaN where there is none); the training
-    wall time and rate; the learner's statistics."""
+    wall time and rate; the learner's statistics; the largest value the stored rewards
+    allow (``bound``, :mod:`idsrl.training.value_bound`; NaN where it is not computed)."""
     row: dict[str, float] = {"step": float(step), **evaluation}
     for name, returns in (("train_return_mean", train_returns),
                           ("train_dense_return_mean", train_dense_returns)):  # fmt: skip
@@ -198,6 +200,7 @@ def metrics_row(
     row["wall_time"] = wall_time
     row["env_steps_per_s"] = steps_per_s
     row.update(stats.row())
+    row["value_bound"] = bound
     return row
 
 

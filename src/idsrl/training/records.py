@@ -37,7 +37,7 @@ METRIC_FIELDS = [
     "eval_dense_return_std", "eval_length_mean", "train_return_mean",
     "train_dense_return_mean", "train_episodes", "visit_coverage",
     "wall_time", "env_steps_per_s", "utd", "target_var", "critic_loss", "actor_loss",
-    "alpha_loss", "alpha", "q_mean", "q_std", "critic_updates", "actor_updates",
+    "alpha_loss", "alpha", "q_mean", "q_std", "value_bound", "critic_updates", "actor_updates",
     "alpha_min", "alpha_max", *COLUMNS,
 ]  # fmt: skip
 """The columns of ``metrics.csv``, in order: the keys of every metrics row. A run resumed

@@ -54,6 +54,7 @@ from idsrl.training.records import Records
 from idsrl.training.resources import check_memory, resolve_device, set_threads, warn_if_cpu_shared
 from idsrl.training.rundir import Loaded, common_checkpoints, run_configs
 from idsrl.training.runstate import EpisodeState, RunState
+from idsrl.training.value_bound import value_bound
 
 DRAIN_EVERY = 1000  # host sync of the learner's running sums, and the non-finite check
 
@@ -235,10 +236,12 @@ class Trainer:
             steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
             rate = steps / self._row_time if self._row_time else 0.0  # this run's steps
             buffer = self.buffers[i]
-            coverage = buffer_coverage(self.grid, buffer.fields()["obs"][: len(buffer)])
+            stored = buffer.fields()
+            coverage = buffer_coverage(self.grid, stored["obs"][: len(buffer)])
+            bound = value_bound(stored["reward"][: len(buffer)], c.gamma)
             rows.append(metrics_row(run.step, evaluation, run.train_returns,
                                     run.train_dense_returns, run.elapsed, rate,
-                                    stats[i], coverage))  # fmt: skip
+                                    stats[i], coverage, bound))  # fmt: skip
             if consume:
                 run.stats = HostStats()
         if consume:
