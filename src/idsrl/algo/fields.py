@@ -175,10 +175,12 @@ class AlgoConfig:
     On dense Hopper-v5 (the rule's second half, 50K) its critics run away: with one critic
     per member its own target takes no min over critics: q_mean 3522 and 2464 at 50K (seeds
     0 and 1) against today's ids's 249 and 187, critic loss 9.3e4 and 5.7e4 against 308 and
-    389, though its returns were not below ids's (final 977 and 982 against 781 and 596).
-    So the ids preset keeps 'ensemble'; 'own' with critics_per_member 2 and target_subset 2
-    (a twin-min per member; the exploration preset's arm ids-apart-twin) is the untried
-    fix."""
+    389, though its returns were not below ids's (final 977 and 982 against 781 and 596):
+    6-8x the largest value the stored rewards allow (metrics.csv's value_bound, max r / (1 -
+    gamma): 434 and 416), where ids's stay under it. So the ids preset keeps 'ensemble';
+    'own' with critics_per_member 2 and target_subset 2 (a twin-min per member, SUNRISE's
+    target, whose Hopper critics level off in the study; the exploration preset's arm
+    ids-apart-twin) is the fix under test."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
