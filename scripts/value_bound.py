@@ -31,7 +31,8 @@ def row(run: Path, label: str) -> str:
         raise SystemExit(f"{run}/metrics.csv has no row at the checkpoint's step {step}")
     q_mean = float(logged[step]["q_mean"])
     high, low = float(rewards.max()), float(rewards.min())
-    return (f"| {label} | {step // 1000}K | {high:.2f} | {low:.2f} | {bound:.0f} | {q_mean:.0f} "
+    shown = f"{step // 1000}K" if step % 1000 == 0 else str(step)
+    return (f"| {label} | {shown} | {high:.2f} | {low:.2f} | {bound:.0f} | {q_mean:.0f} "
             f"| {q_mean / bound:.2f} |")  # fmt: skip
 
 
