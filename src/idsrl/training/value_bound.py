@@ -4,8 +4,10 @@
 buffer (the rewards the critics learn from: sparsified and with ``--action-cost`` where the
 task has them): the discounted return of a policy that collected the largest reward seen at
 every step forever. No value that the stored rewards support lies above it but for the
-entropy bonus of the soft value (at most ``alpha * max(-log pi) / (1 - gamma)``, small once
-alpha has fallen), so a ``q_mean`` far above it is overestimation, whatever the returns say.
+entropy bonus of the soft value (``-alpha log pi`` a step, discounted), which can lift
+``q_mean`` above it while the temperature is high: on MountainCarContinuous-v0 before any
+episode reaches the flag every reward is below 0 and ``q_mean`` is above 0. Once alpha has
+fallen, a ``q_mean`` far above the bound is overestimation, whatever the returns say.
 
 On issue 25's dense Hopper-v5, members apart's critics (one per member, each its own
 target) ended far above it and today's ids's under it (docs/results/exploration/). A diagnostic,
