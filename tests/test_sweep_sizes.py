@@ -59,6 +59,33 @@ def test_runs_of_another_precision_are_used_only_without_any_of_its_own() -> Non
     assert describe(None) == "? min (no finished run of its algorithm)"
 
 
+def test_runs_on_this_cpu_with_this_thread_count_come_first() -> None:
+    """The cell's seeds ran on two machines: the listing sizes a run by the one that
+    matches where it will run, and says so where none does."""
+    done = [
+        Finished(("T", "ids", "seed0"), 100, 140.0, "EPYC AVX512", "float32", 1),
+        Finished(("T", "ids", "seed1"), 100, 150.0, "EPYC AVX2", "float32", 2),
+        Finished(("U", "ids", "seed0"), 100, 300.0, "EPYC AVX2", "float32", 1),
+    ]
+    # AVX2 with 2 threads: seed 1 alone of the cell.
+    found = estimate(("T", "ids", "seed2"), 100, "float32", done, ("EPYC AVX2", 2))
+    assert found is not None and (found.minutes, found.basis, found.runs) == (150.0, "cell", 1)
+    assert not found.elsewhere and describe(found) == "~150 min (cell, 1 run)"
+    # AVX2 with 1 thread: no seed of the cell ran so, but the algorithm's run on U did;
+    # this machine's pace comes before the cell's.
+    found = estimate(("T", "ids", "seed2"), 100, "float32", done, ("EPYC AVX2", 1))
+    assert found is not None and (found.minutes, found.basis) == (300.0, "algo")
+    # A machine none ran on: the cell's median over both, and the listing says so.
+    found = estimate(("T", "ids", "seed2"), 100, "float32", done, ("Xeon AVX512", 1))
+    assert found is not None and (found.minutes, found.runs) == (145.0, 2) and found.elsewhere
+    assert describe(found) == "~145 min (cell, 2 runs, none on this CPU and thread count)"
+    # Unknown machine (Ray): as before, the cell's median, not flagged.
+    found = estimate(("T", "ids", "seed2"), 100, "float32", done)
+    assert found is not None and found.minutes == 145.0 and not found.elsewhere
+    text = summary([found], done, workers=1, here=("EPYC AVX2", 1))
+    assert text.endswith("(CPUs: EPYC AVX2, EPYC AVX512; this machine: EPYC AVX2, 1 thread a run)")
+
+
 def test_the_summary_adds_up_the_runs_and_names_the_cpus() -> None:
     a = estimate(("Hopper-v5", "ids", "seed3"), 100, "float32", DONE)
     b = estimate(("Hopper-v5", "sac", "seed1"), 100, "float32", DONE)
@@ -83,13 +110,14 @@ def test_the_pool_hands_runs_out_in_listing_order_to_the_first_free_worker() -> 
 def test_read_finished_takes_the_last_row_and_the_recorded_cpu(tmp_path: Path) -> None:
     (tmp_path / "metrics.csv").write_text("step,wall_time\n50,600.0\n100,1500.0\n")
     record = {"config": {"matmul_dtype": "bfloat16"},
-              "hardware": {"cpu": {"model": "Xeon", "torch_capability": "AVX512"}}}  # fmt: skip
+              "hardware": {"cpu": {"model": "Xeon", "torch_capability": "AVX512"},
+                           "torch_threads": 2}}  # fmt: skip
     (tmp_path / "config.json").write_text(json.dumps(record))
     got = read_finished(("T", "ids", "seed0"), tmp_path)
-    assert got == Finished(("T", "ids", "seed0"), 100, 25.0, "Xeon AVX512", "bfloat16")
+    assert got == Finished(("T", "ids", "seed0"), 100, 25.0, "Xeon AVX512", "bfloat16", 2)
     (tmp_path / "config.json").write_text("{not json")
     got = read_finished(("T", "ids", "seed0"), tmp_path)
-    assert got is not None and (got.cpu, got.dtype) == ("unrecorded", "")
+    assert got is not None and (got.cpu, got.dtype, got.threads) == ("unrecorded", "", 0)
     (tmp_path / "metrics.csv").write_text("step,eval_return_mean\n100,1.0\n")
     assert read_finished(("T", "ids", "seed0"), tmp_path) is None
 
@@ -112,17 +140,20 @@ def test_the_dry_run_lists_each_new_run_with_its_estimate(
     printed = capsys.readouterr().out
     lines = {line.split()[1]: line for line in printed.splitlines()
              if line.split()[0] in ("new", "done")}  # fmt: skip
-    # A finished run is listed without an estimate; seed 1 of its cell gets its 3 minutes.
+    # A finished run is listed without an estimate; seed 1 of its cell gets its 3 minutes
+    # (its config.json records no machine, so none ran on this one).
     assert lines[str(out / "Pendulum-v1/sac/seed0")].split()[0] == "done"
     assert len(lines[str(out / "Pendulum-v1/sac/seed0")].split()) == 2
-    assert lines[str(out / "Pendulum-v1/sac/seed1")].endswith("~3 min (cell, 1 run)")
+    elsewhere = ", none on this CPU and thread count)"
+    assert lines[str(out / "Pendulum-v1/sac/seed1")].endswith("~3 min (cell, 1 run" + elsewhere)
     unsized = "? min (no finished run of its algorithm)"
     assert lines[str(out / "Pendulum-v1/ids/seed1")].endswith(unsized)
     # 3 min in all is 0.05 h, on two workers too (one run).
     assert (
         "1 run left ~0.1 h of training in all, ~0.1 h on 2 workers, at the pace of 1 "
-        "finished run (CPUs: unrecorded); 2 more with nothing to size them by"
+        "finished run (CPUs: unrecorded; this machine: "
     ) in printed
+    assert " a run); 2 more with nothing to size them by\n" in printed
     assert not out.exists()
     # Seed 1 interrupted after a checkpoint at step 10: sized for its 30 steps left,
     # 180 s / 40 steps * 30 = 2.25 min.
@@ -133,4 +164,4 @@ def test_the_dry_run_lists_each_new_run_with_its_estimate(
     step10.write_bytes(b"")
     assert main(flags) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if "sac/seed1" in x)
-    assert line.split()[0] == "partial" and line.endswith("~2 min (cell, 1 run)")
+    assert line.split()[0] == "partial" and line.endswith("~2 min (cell, 1 run" + elsewhere)

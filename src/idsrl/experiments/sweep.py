@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from idsrl.algo.config import ALGOS, Config, JsonDict, from_json_dict, resolve, to_json_dict
+from idsrl.core.precision import cpu_record
 from idsrl.errors import ConfigError
 from idsrl.experiments import sweep_sizes
 from idsrl.experiments.sweep_presets import PRESETS
@@ -268,7 +269,7 @@ def run_sweep(args: SweepArgs) -> list[Config]:
         bar.update(1)
         bar.write(f"{result['state']}: {result['out']} (final return {result.get('final')})")
 
-    threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
+    threads = _threads_per_run(args)
     try:
         if args.backend == "ray":
             _run_ray(todo, args, report, kept)
@@ -298,16 +299,25 @@ def _print_listing(
             run_dir = where if (where / "metrics.csv").is_file() else Path(str(config.out))
             finished = sweep_sizes.read_finished(_grid_parts(args, config), run_dir)
             done += [finished] if finished is not None else []
+    here = None
+    if args.backend != "ray":  # Ray's runs go to machines this one does not know
+        here = (sweep_sizes.cpu_name(cpu_record()), _threads_per_run(args))
     estimates = []
     for config, state, keep in zip(configs, states, chosen, strict=True):
         line = f"{state if keep else 'skip':8s} {config.out}"
         if keep and state != "done":
             left = config.steps - (checkpoint_step(config) if state == "partial" else 0)
-            found = sweep_sizes.estimate(_grid_parts(args, config), left, config.matmul_dtype, done)
+            parts = _grid_parts(args, config)
+            found = sweep_sizes.estimate(parts, left, config.matmul_dtype, done, here)
             estimates.append(found)
             line += f"  {sweep_sizes.describe(found)}"
         print(line)
-    print(sweep_sizes.summary(estimates, done, args.workers))
+    print(sweep_sizes.summary(estimates, done, args.workers, here))
+
+
+def _threads_per_run(args: SweepArgs) -> int:
+    """torch's threads in each run: ``--threads-per-run``, or the cores over the workers."""
+    return args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
 
 
 def _grid_parts(args: SweepArgs, config: Config) -> tuple[str, ...]:

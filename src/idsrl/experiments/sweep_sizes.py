@@ -5,12 +5,14 @@ A run's estimate is the median final ``wall_time`` of the finished runs of its c
 path under OUT but for the seed: variant, task and algorithm), scaled to its steps; without
 one, the median over the finished runs of its algorithm on any task, per step, times its
 steps. Finished runs of the run's own precision (``matmul_dtype``) come first; where there
-are none, those of another precision are used and the estimate says so. It is the pace of
-the machines those runs ran on, which config.json records (``hardware.cpu``): on another
-CPU, or beside another load, it can be off by a factor of two either way, so the listing
-names those CPUs. A partial run is sized for the steps after its checkpoint. A seed that
-trained packed with others (``--seeds``) carries its process's time, which overstates a
-lone run.
+are none, those of another precision are used and the estimate says so. Within those, runs
+that ran on this machine's CPU model and SIMD capability with the thread count the run will
+get (config.json's ``hardware.cpu`` and ``torch_threads``) come first: an AVX2-only CPU can
+take twice an AVX512 one's minutes, and one thread twice two's. Where none did, the others
+are used and the estimate says so. Beside another load it can still be off by a factor of
+two either way, so the listing names the CPUs it is judged by. A partial run is sized for
+the steps after its checkpoint. A seed that trained packed with others (``--seeds``) carries
+its process's time, which overstates a lone run.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ class Finished:
     """'model capability' from config.json's hardware record; 'unrecorded' without one."""
     dtype: str
     """Its config's ``matmul_dtype`` ('' where config.json lacks it)."""
+    threads: int = 0
+    """torch's intra-op threads it ran with (``hardware.torch_threads``; 0 unrecorded)."""
 
 
 def read_finished(path: tuple[str, ...], run_dir: Path) -> Finished | None:
@@ -50,7 +54,7 @@ def read_finished(path: tuple[str, ...], run_dir: Path) -> Finished | None:
     except (KeyError, TypeError, ValueError):
         return None
     record = _record(run_dir / "config.json")
-    return Finished(path, steps, seconds / 60.0, _cpu(record), _dtype(record))
+    return Finished(path, steps, seconds / 60.0, _cpu(record), _dtype(record), _threads(record))
 
 
 def _record(config_json: Path) -> dict[str, object]:
@@ -68,7 +72,19 @@ def _cpu(record: dict[str, object]) -> str:
     cpu = hardware.get("cpu") if isinstance(hardware, dict) else None
     if not isinstance(cpu, dict) or "model" not in cpu:
         return "unrecorded"
+    return cpu_name(cpu)
+
+
+def cpu_name(cpu: dict[str, object]) -> str:
+    """A CPU record (:func:`idsrl.core.precision.cpu_record`) as 'model capability'."""
     return f"{cpu['model']} {cpu.get('torch_capability', '')}".strip()
+
+
+def _threads(record: dict[str, object]) -> int:
+    """The ``torch_threads`` of a run's config.json hardware record (0 without one)."""
+    hardware = record.get("hardware")
+    threads = hardware.get("torch_threads") if isinstance(hardware, dict) else None
+    return threads if isinstance(threads, int) else 0
 
 
 def _dtype(record: dict[str, object]) -> str:
@@ -88,22 +104,38 @@ class Estimate:
     """How many finished runs the median is over."""
     other_dtype: bool = False
     """Whether those runs ran another precision than the run to size."""
+    elsewhere: bool = False
+    """Whether none of them ran on this machine's CPU with the run's thread count (only
+    where :func:`estimate` was told this machine's)."""
 
 
 def estimate(
-    path: tuple[str, ...], steps: int, dtype: str, done: Sequence[Finished]
+    path: tuple[str, ...],
+    steps: int,
+    dtype: str,
+    done: Sequence[Finished],
+    here: tuple[str, int] | None = None,
 ) -> Estimate | None:
     """The expected minutes of the run at ``path`` (parts under OUT) of ``steps`` steps in
     precision ``dtype``, from the finished runs ``done``; None where no finished run has its
-    algorithm."""
+    algorithm. ``here``: this machine's CPU (:func:`cpu_name`) and the run's thread count,
+    whose finished runs come first within a precision."""
     for same in (True, False):
         pool = [d for d in done if d.steps > 0 and (d.dtype == dtype) == same]
-        for basis, match in (("cell", lambda d: d.path[:-1] == path[:-1]),
-                             ("algo", lambda d: d.path[-2] == path[-2])):  # fmt: skip
-            runs = [d for d in pool if match(d)]
-            if runs:
-                per_step = statistics.median(d.minutes / d.steps for d in runs)
-                return Estimate(per_step * steps, basis, len(runs), other_dtype=not same)
+        for local in (True, False) if here is not None else (False,):
+            kept = [d for d in pool if (d.cpu, d.threads) == here] if local else pool
+            for basis, match in (("cell", lambda d: d.path[:-1] == path[:-1]),
+                                 ("algo", lambda d: d.path[-2] == path[-2])):  # fmt: skip
+                runs = [d for d in kept if match(d)]
+                if runs:
+                    per_step = statistics.median(d.minutes / d.steps for d in runs)
+                    return Estimate(
+                        per_step * steps,
+                        basis,
+                        len(runs),
+                        other_dtype=not same,
+                        elsewhere=here is not None and not local,
+                    )
     return None
 
 
@@ -114,6 +146,7 @@ def describe(found: Estimate | None) -> str:
         return "? min (no finished run of its algorithm)"
     runs = _count(found.runs, "run")
     other = ", another precision" if found.other_dtype else ""
+    other += ", none on this CPU and thread count" if found.elsewhere else ""
     return f"~{found.minutes:.0f} min ({found.basis}, {runs}{other})"
 
 
@@ -128,9 +161,15 @@ def pool_minutes(minutes: Sequence[float], workers: int) -> float:
     return max(free)
 
 
-def summary(estimates: Sequence[Estimate | None], done: Sequence[Finished], workers: int) -> str:
+def summary(
+    estimates: Sequence[Estimate | None],
+    done: Sequence[Finished],
+    workers: int,
+    here: tuple[str, int] | None = None,
+) -> str:
     """The listing's last line: the unfinished runs' total, their wall clock on ``workers``
-    (:func:`pool_minutes`), and the CPUs of the finished runs it is judged by."""
+    (:func:`pool_minutes`), the CPUs of the finished runs it is judged by, and this
+    machine's (``here``: CPU and threads a run, where given)."""
     known = [e.minutes for e in estimates if e is not None]
     if not estimates:
         return "nothing left to train"
@@ -138,6 +177,8 @@ def summary(estimates: Sequence[Estimate | None], done: Sequence[Finished], work
         return f"{len(estimates)} left; no finished run of their algorithms to size them by"
     hours = sum(known) / 60.0
     cpus = ", ".join(sorted({d.cpu for d in done}))
+    if here is not None:
+        cpus += f"; this machine: {here[0]}, {_count(here[1], 'thread')} a run"
     text = (
         f"{_count(len(known), 'run')} left ~{hours:.1f} h of training in all, "
         f"~{pool_minutes(known, workers) / 60.0:.1f} h on {_count(workers, 'worker')}, "
