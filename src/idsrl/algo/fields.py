@@ -180,7 +180,9 @@ class AlgoConfig:
     gamma): 434 and 416), where ids's stay under it. So the ids preset keeps 'ensemble';
     'own' with critics_per_member 2 and target_subset 2 (a twin-min per member, SUNRISE's
     target, whose Hopper critics level off in the study; the exploration preset's arm
-    ids-apart-twin) is the fix under test."""
+    ids-apart-twin) is the fix under test: on MountainCarContinuous-v0 it solved neither of
+    seeds 0 and 1 in 50K steps, its candidates' sigma shrinking as the shared target's does
+    if more slowly (0.047 and 0.035 at 7.5K, 0.005 and 0.004 at 50K); seeds 2-4 decide."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
