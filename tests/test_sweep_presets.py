@@ -42,7 +42,7 @@ def test_the_exploration_preset_is_the_committed_study(tmp_path: Path) -> None:
 def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     configs = expand(SweepArgs(preset="exploration", out=tmp_path))
     names = list(by_path(configs, tmp_path))
-    assert len(configs) == 3 * 5 + 3 * 5 + 3 * 3 + 3 * 3
+    assert len(configs) == 3 * 5 + 3 * 5 + 3 * 3 + 3 * 3 + 5
     assert names[:3] == [f"MountainCarContinuous-v0/{a}/seed0" for a in ("ids", "sac", "sac-pink")]
     remedies = {"ids-apart", "ids-apart-twin", "ids-apart-prior3"}
     assert {n.split("/")[1] for n in names[15:30]} == remedies
@@ -55,8 +55,8 @@ def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     }
     assert {(c.env, c.sparsity, c.steps, c.eval_every, c.eval_episodes, c.matmul_dtype)
             for c in hopper} == {("Hopper-v5", None, 50_000, 5000, 10, "float32")}  # fmt: skip
-    assert {n.split("/")[0] for n in names[39:]} == {"cartpole-swingup_sparse-cost0.1"}
-    cartpole = configs[39:]
+    assert {n.split("/")[0] for n in names[39:48]} == {"cartpole-swingup_sparse-cost0.1"}
+    cartpole = configs[39:48]
     assert {(c.env, c.action_cost, c.steps, c.eval_every) for c in cartpole} == {
         ("dm_control/cartpole-swingup_sparse-v0", 0.1, 100_000, 10_000)
     }
@@ -66,7 +66,13 @@ def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     twin = [c for c in configs if "ids-apart-twin" in str(c.out)]
     settings = {(c.target_pool, c.critics_per_member, c.target_subset, c.bootstrap_prob,
                  c.critic_prior_scale) for c in twin}  # fmt: skip
-    assert len(twin) == 8 and settings == {("own", 2, 2, 0.5, 0.0)}
+    assert len(twin) == 8 + 5 and settings == {("own", 2, 2, 0.5, 0.0)}
+    # The optimistic backup over the twin-min: five MountainCar seeds, last.
+    assert {n.rsplit("/", 1)[0] for n in names[48:]} == {
+        "MountainCarContinuous-v0/ids-apart-twin-backup10"
+    }
+    assert {c.backup_optimism for c in configs[48:]} == {10.0}
+    assert {c.backup_optimism for c in configs[:48]} == {0.0}
     # The arms change ids only where they say: the other fields are the ids preset's.
     assert {c.target_pool for c in configs if c.algo == "ids" and "apart" not in str(c.out)} == {
         "ensemble"

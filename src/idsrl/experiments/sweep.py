@@ -29,7 +29,8 @@ stages: ids, sac and sac-pink on MountainCarContinuous-v0 (5 seeds, 50K steps), 
 as arms of ids (``--arms``: named algorithms, each a preset and changes to it, whose runs go
 under OUT/<task>/<arm>/), ids and those arms on dense Hopper-v5 (3 seeds, 50K steps: what a
 remedy costs on a dense task), then the three on the sparse cartpole swing-up with an action
-cost (3 seeds, 100K steps; the stage names its task directory).
+cost (3 seeds, 100K steps; the stage names its task directory), and last the optimistic
+backup over the twin-min arm on MountainCarContinuous-v0 (5 seeds, 50K steps).
 
 Runs start seed by seed (every cell's first seed, then every cell's second, ...), so a sweep
 cut off part-way leaves every cell with fewer seeds rather than some cells with none.

@@ -90,6 +90,7 @@ PRESETS: dict[str, dict[str, Any]] = {
             "ids-apart": _APART,
             "ids-apart-prior3": dict(_APART, critic_prior_scale=3.0),
             "ids-apart-twin": _APART_TWIN,
+            "ids-apart-twin-backup10": dict(_APART_TWIN, backup_optimism=10.0),
         },
         stages=[
             # Stage 1: where white-noise exploration fails, with the correlated-noise control.
@@ -126,6 +127,15 @@ PRESETS: dict[str, dict[str, Any]] = {
                 seeds=[0, 1, 2],
                 steps=100_000,
                 overrides=_CARTPOLE_COST,
+            ),
+            # The optimistic backup over the twin-min arm, which the probe of session 22
+            # (docs/results/exploration-probes/, backup10) points to, measured as the rule asks.
+            dict(
+                algos=["ids-apart-twin-backup10"],
+                envs=["MountainCarContinuous-v0"],
+                seeds=[0, 1, 2, 3, 4],
+                steps=50_000,
+                overrides=_MOUNTAINCAR,
             ),
         ],
     ),
