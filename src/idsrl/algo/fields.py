@@ -197,7 +197,10 @@ class AlgoConfig:
     (docs/results/exploration-probes/), so IDS's per-step information term cannot tell the
     actions of a state apart; carried by the backup, the disagreement of the states an
     action leads to reaches that action's value, and with it the regret term. Needs E >= 2
-    critics. 0: off (the default, the paper's target). A remedy of issue 25."""
+    critics. 0: off (the default, the paper's target). A remedy of issue 25; probed at 10 over
+    ids-apart-twin on MountainCarContinuous-v0 seed 0 (docs/results/exploration-probes/):
+    its training reached the flag by 10K where the arm without it never did, then sigma and
+    the bonus fed each other until the critics diverged (q_mean 6.7e5 at 15K)."""
     critic_prior_scale: float = 0.0
     """beta of randomized prior functions (Osband, Aslanides and Cassirer, NeurIPS 2018): every
     critic k (and its target) computes Q_k = f_k + beta * p_k, with p_k a network of the
