@@ -32,6 +32,9 @@ def test_optimistic_next_value_by_hand() -> None:
     y = fm.randomized_ensemble_target(torch.ones(3), torch.zeros(3), 0.5, got, torch.zeros(1))
     torch.testing.assert_close(y, torch.tensor([[2.25, 0.5, 4.0]]))
     assert fm.optimistic_next_value(next_q, sigma, 0.0) is next_q
+    # Capped at 2: the bonuses 1.5, 0, 6 become 1.5, 0, 2.
+    got = fm.optimistic_next_value(next_q, sigma, 3.0, cap=2.0)
+    torch.testing.assert_close(got, torch.tensor([[[2.5, 2.0, 5.0]], [[5.5, -1.0, 2.0]]]))
 
 
 @pytest.mark.parametrize(
@@ -41,6 +44,9 @@ def test_optimistic_next_value_by_hand() -> None:
         (dict(backup_optimism=1.0, num_members=1, critics_per_member=1, target_subset=1),
          r"backup_optimism needs the std of >= 2 critics; N=1 with 1 critic\(s\) per member "
          r"has 1"),
+        (dict(backup_optimism=1.0, backup_optimism_cap=-1.0),
+         r"backup_optimism_cap must be >= 0, got -1.0"),
+        (dict(backup_optimism_cap=1.0), r"set backup_optimism > 0 too"),
     ],
 )  # fmt: skip
 def test_bad_values_are_refused(changes: dict[str, object], message: str) -> None:
@@ -49,13 +55,13 @@ def test_bad_values_are_refused(changes: dict[str, object], message: str) -> Non
         resolve(Config(algo="ids", **changes))  # type: ignore[arg-type]
 
 
-def _learner(beta: float, pool: str) -> EnsembleLearner:
+def _learner(beta: float, pool: str, cap: float = 0.0) -> EnsembleLearner:
     torch.manual_seed(0)
     config = resolve(Config(algo="ids", env="Pendulum-v1", hidden_sizes=(16, 16),
                             buffer_size=100, batch_size=8, learning_starts=0,
                             matmul_dtype="float32", num_members=3, critics_per_member=2,
                             target_subset=2, target_pool=pool,  # type: ignore[arg-type]
-                            backup_optimism=beta))  # fmt: skip
+                            backup_optimism=beta, backup_optimism_cap=cap))  # fmt: skip
     return EnsembleLearner(config, OBS, ACT, CPU, seeds=[0, 1])
 
 
@@ -84,6 +90,13 @@ def test_the_targets_gain_gamma_beta_sigma(pool: str) -> None:
     gain = twin.config.gamma * (1.0 - batch.terminated) * beta * sigma  # [S, B]
     assert (batch.terminated == 1).any() and (batch.terminated == 0).any()
     torch.testing.assert_close(y_opt - y_plain, gain.unsqueeze(1).expand(-1, 3, -1),
+                               atol=1e-5, rtol=1e-5)  # fmt: skip
+    # A cap at the median bonus: the bonuses above it become the cap, those below stay.
+    cap = float((beta * sigma).median())
+    y_cap = _learner(beta, pool, cap=cap).targets(batch)[0]
+    capped = twin.config.gamma * (1.0 - batch.terminated) * (beta * sigma).clamp(max=cap)
+    assert (beta * sigma > cap).any()
+    torch.testing.assert_close(y_cap - y_plain, capped.unsqueeze(1).expand(-1, 3, -1),
                                atol=1e-5, rtol=1e-5)  # fmt: skip
 
 

@@ -187,6 +187,10 @@ def _validate_algorithm(c: Config) -> None:
          f"{c.backup_optimism}")  # fmt: skip
     need(c.backup_optimism == 0 or n * per >= 2, "backup_optimism needs the std of >= 2 "
          f"critics; N={n} with {per} critic(s) per member has {n * per}")  # fmt: skip
+    need(c.backup_optimism_cap >= 0, f"backup_optimism_cap must be >= 0, got "
+         f"{c.backup_optimism_cap}")  # fmt: skip
+    need(c.backup_optimism_cap == 0 or c.backup_optimism > 0, "backup_optimism_cap caps the "
+         "optimistic backup's bonus: set backup_optimism > 0 too")  # fmt: skip
     need(c.actor_optimism >= 0, f"actor_optimism (kappa) must be >= 0, got "
          f"{c.actor_optimism}")  # fmt: skip
     need(c.ids_scale_horizon >= 1, f"ids_scale_horizon must be >= 1, got "

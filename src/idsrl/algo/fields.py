@@ -201,6 +201,10 @@ class AlgoConfig:
     ids-apart-twin on MountainCarContinuous-v0 seed 0 (docs/results/exploration-probes/):
     its training reached the flag by 10K where the arm without it never did, then sigma and
     the bonus fed each other until the critics diverged (q_mean 6.7e5 at 15K)."""
+    backup_optimism_cap: float = 0.0
+    """The largest bonus beta_b * sigma(s') one target takes (before gamma); 0: no cap. With
+    a cap b the bonus cannot feed on the critics' disagreement without end: every value stays
+    under (max r + gamma * b) / (1 - gamma). Needs backup_optimism > 0."""
     critic_prior_scale: float = 0.0
     """beta of randomized prior functions (Osband, Aslanides and Cassirer, NeurIPS 2018): every
     critic k (and its target) computes Q_k = f_k + beta * p_k, with p_k a network of the

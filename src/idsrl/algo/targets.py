@@ -59,7 +59,7 @@ def bellman_targets(
     weight = _backup_weight(learner, next_q)
     if c.backup_optimism > 0:
         sigma = next_state_sigma(learner, batch, next_a, rows).view(seeds, 1, 1, batch_size)
-        next_q = fm.optimistic_next_value(next_q, sigma, c.backup_optimism)
+        next_q = fm.optimistic_next_value(next_q, sigma, c.backup_optimism, c.backup_optimism_cap)
     y = fm.randomized_ensemble_target(
         batch.reward.unsqueeze(1), batch.terminated.unsqueeze(1), c.gamma,
         next_q.transpose(0, 1), entropy.transpose(0, 1),

@@ -169,18 +169,20 @@ def randomized_ensemble_target(
     return reward + gamma * (1.0 - terminated) * soft_value
 
 
-def optimistic_next_value(next_q: Tensor, sigma: Tensor, beta: float) -> Tensor:
-    """The optimistic backup (issue 25; not in the paper): ``Qbar_j(s',a') + beta * sigma(s')``.
+def optimistic_next_value(next_q: Tensor, sigma: Tensor, beta: float, cap: float = 0.0) -> Tensor:
+    """The optimistic backup (issue 25; not in the paper): ``Qbar_j(s',a') + beta * sigma(s')``,
+    the bonus ``beta * sigma(s')`` at most ``cap`` where ``cap > 0``.
 
     ``sigma`` is the ensemble's std at the next state (eq. 3's, 1/E: every target critic at
     one action of ``s'``), broadcast to ``next_q``; added before the min of the SPEC §3
-    target, it adds ``gamma * beta * sigma(s')`` to every target (a disagreement bonus
-    carried by the backup to the actions that lead to uncertain states). ``beta = 0`` returns
-    ``next_q`` itself.
+    target, it adds ``gamma * min(beta * sigma(s'), cap)`` to every target (a disagreement
+    bonus carried by the backup to the actions that lead to uncertain states). ``beta = 0``
+    returns ``next_q`` itself.
     """
     if beta == 0:
         return next_q
-    return next_q + beta * sigma
+    bonus = beta * sigma
+    return next_q + (bonus.clamp(max=cap) if cap > 0 else bonus)
 
 
 def target_variance(targets: Tensor) -> Tensor:
