@@ -69,9 +69,9 @@ def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     assert len(twin) == 8 + 5 and settings == {("own", 2, 2, 0.5, 0.0)}
     # The optimistic backup over the twin-min: five MountainCar seeds, last.
     assert {n.rsplit("/", 1)[0] for n in names[48:]} == {
-        "MountainCarContinuous-v0/ids-apart-twin-backup10"
+        "MountainCarContinuous-v0/ids-apart-twin-backup10-cap1"
     }
-    assert {c.backup_optimism for c in configs[48:]} == {10.0}
+    assert {(c.backup_optimism, c.backup_optimism_cap) for c in configs[48:]} == {(10.0, 1.0)}
     assert {c.backup_optimism for c in configs[:48]} == {0.0}
     # The arms change ids only where they say: the other fields are the ids preset's.
     assert {c.target_pool for c in configs if c.algo == "ids" and "apart" not in str(c.out)} == {

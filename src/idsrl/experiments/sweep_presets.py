@@ -90,7 +90,9 @@ PRESETS: dict[str, dict[str, Any]] = {
             "ids-apart": _APART,
             "ids-apart-prior3": dict(_APART, critic_prior_scale=3.0),
             "ids-apart-twin": _APART_TWIN,
-            "ids-apart-twin-backup10": dict(_APART_TWIN, backup_optimism=10.0),
+            "ids-apart-twin-backup10-cap1": dict(
+                _APART_TWIN, backup_optimism=10.0, backup_optimism_cap=1.0
+            ),
         },
         stages=[
             # Stage 1: where white-noise exploration fails, with the correlated-noise control.
@@ -128,10 +130,11 @@ PRESETS: dict[str, dict[str, Any]] = {
                 steps=100_000,
                 overrides=_CARTPOLE_COST,
             ),
-            # The optimistic backup over the twin-min arm, which the probe of session 22
-            # (docs/results/exploration-probes/, backup10) points to, measured as the rule asks.
+            # The optimistic backup over the twin-min arm, its bonus capped, which the probes
+            # of session 22 point to (docs/results/exploration-probes/: uncapped, BETA_B 10
+            # diverged; capped at 1 it did not), measured as the rule asks.
             dict(
-                algos=["ids-apart-twin-backup10"],
+                algos=["ids-apart-twin-backup10-cap1"],
                 envs=["MountainCarContinuous-v0"],
                 seeds=[0, 1, 2, 3, 4],
                 steps=50_000,
