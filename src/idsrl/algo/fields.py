@@ -180,9 +180,9 @@ class AlgoConfig:
     gamma): 434 and 416), where ids's stay under it. So the ids preset keeps 'ensemble';
     'own' with critics_per_member 2 and target_subset 2 (a twin-min per member, SUNRISE's
     target, whose Hopper critics level off in the study; the exploration preset's arm
-    ids-apart-twin) is the fix under test: on MountainCarContinuous-v0 it solved neither of
-    seeds 0 and 1 in 50K steps, its candidates' sigma shrinking as the shared target's does
-    if more slowly (0.047 and 0.035 at 7.5K, 0.005 and 0.004 at 50K); seeds 2-4 decide."""
+    ids-apart-twin) is the fix under test: on MountainCarContinuous-v0 it solved none of
+    seeds 0-2 in 50K steps, its candidates' sigma about that of members apart's unsolved
+    seeds (0.047, 0.035, 0.074 at 7.5K; 0.005, 0.004, 0.007 at 50K); seeds 3-4 decide."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
@@ -204,7 +204,9 @@ class AlgoConfig:
     backup_optimism_cap: float = 0.0
     """The largest bonus beta_b * sigma(s') one target takes (before gamma); 0: no cap. With
     a cap b the bonus cannot feed on the critics' disagreement without end: every value stays
-    under (max r + gamma * b) / (1 - gamma). Needs backup_optimism > 0."""
+    under (max r + gamma * b) / (1 - gamma). Needs backup_optimism > 0. Probed at
+    backup_optimism 10, cap 1 over ids-apart-twin on MountainCarContinuous-v0 seed 0: solved
+    by 15K (greedy return 93.6), q_mean 40 there (docs/results/exploration-probes/)."""
     critic_prior_scale: float = 0.0
     """beta of randomized prior functions (Osband, Aslanides and Cassirer, NeurIPS 2018): every
     critic k (and its target) computes Q_k = f_k + beta * p_k, with p_k a network of the
