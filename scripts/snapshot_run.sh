@@ -27,7 +27,12 @@ snapshots=${IDSRL_SNAPSHOTS:-$root/../snapshots}
 snap=$snapshots/${sha:0:12}
 if [ ! -d "$snap/src/idsrl" ]; then
     mkdir -p "$snapshots"
-    git -C "$root" worktree add --detach "$snap" "$sha" > /dev/null 2>&1 || {
+    # Runs started together on a new commit take turns (flock, where there is one): the first
+    # makes the worktree, the others find it made.
+    (
+        if command -v flock > /dev/null; then flock 9; fi
+        [ -d "$snap/src/idsrl" ] || git -C "$root" worktree add --detach "$snap" "$sha" > /dev/null 2>&1
+    ) 9> "$snapshots/.lock" || {
         echo "snapshot_run.sh: error: cannot create the worktree $snap" >&2
         exit 2
     }

@@ -67,6 +67,18 @@ def test_the_command_runs_the_snapshots_code_not_the_checkouts(repo: Path) -> No
     assert (repo / "logs" / "c.log").read_text().startswith("v2 ")
 
 
+def test_runs_started_together_on_a_new_commit_all_run(repo: Path) -> None:
+    """Four at once on a commit without a worktree: one makes it, none fails for the race."""
+    env = {"PATH": "/usr/bin:/bin:/usr/local/bin", "PYTHON": sys.executable,
+           "IDSRL_SNAPSHOTS": str(repo.parent / "snaps")}  # fmt: skip
+    procs = [subprocess.Popen(["bash", "scripts/snapshot_run.sh", "HEAD", f"logs/{k}.log", "x"],
+                              cwd=repo, env=env, stderr=subprocess.PIPE, text=True)
+             for k in range(4)]  # fmt: skip
+    assert [p.wait(timeout=60) for p in procs] == [0, 0, 0, 0]
+    for k in range(4):
+        assert (repo / "logs" / f"{k}.log").read_text().startswith("v2 ")
+
+
 def test_a_failing_command_keeps_its_status_and_a_bad_commit_is_refused(repo: Path) -> None:
     done = run(repo, "HEAD", "f.log", "fail")
     assert done.returncode == 3
