@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from git_repo import git
+
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "snapshot_run.sh"
 
 pytestmark = pytest.mark.skipif(shutil.which("git") is None, reason="git is not installed")
@@ -18,14 +20,6 @@ def main(argv):
     print("{tag}", __file__, argv)
     return 3 if argv[:1] == ["fail"] else 0
 """
-
-
-def git(repo: Path, *args: str) -> str:
-    done = subprocess.run(
-        ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t", *args],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return done.stdout.strip()
 
 
 @pytest.fixture
