@@ -140,6 +140,14 @@ PRESETS: dict[str, dict[str, Any]] = {
                 steps=50_000,
                 overrides=_MOUNTAINCAR,
             ),
+            # ... and on dense Hopper-v5 beside ids (the rule's second half, 3 seeds, 50K).
+            dict(
+                algos=["ids-apart-twin-backup10-cap1"],
+                envs=["Hopper-v5"],
+                seeds=[0, 1, 2],
+                steps=50_000,
+                overrides=_STUDY_50K,
+            ),
         ],
     ),
     "ablations": dict(
