@@ -204,9 +204,14 @@ class AlgoConfig:
     backup_optimism_cap: float = 0.0
     """The largest bonus beta_b * sigma(s') one target takes (before gamma); 0: no cap. With
     a cap b the bonus cannot feed on the critics' disagreement without end: every value stays
-    under (max r + gamma * b) / (1 - gamma). Needs backup_optimism > 0. Probed at
-    backup_optimism 10, cap 1 over ids-apart-twin on MountainCarContinuous-v0 seed 0: solved
-    by 15K (greedy return 93.6), q_mean 40 there (docs/results/exploration-probes/)."""
+    under (max r + gamma * b) / (1 - gamma). Needs backup_optimism > 0. The cap must sit
+    well below what ends the task's episodes: from the bonus alone a state is worth up to
+    gamma * b / (1 - gamma) where the critics keep disagreeing, and a terminal transition
+    (a goal) ends the bonus with the episode. At backup_optimism 10, cap 1 over
+    ids-apart-twin on MountainCarContinuous-v0 (the exploration preset's arm, seeds 0-1)
+    both seeds solved by 15K, then lost the flag at 27.5K as q_mean rose to that ceiling
+    (99; the flag pays 100) and did not find it again by 50K (docs/results/exploration/):
+    not a default."""
     critic_prior_scale: float = 0.0
     """beta of randomized prior functions (Osband, Aslanides and Cassirer, NeurIPS 2018): every
     critic k (and its target) computes Q_k = f_k + beta * p_k, with p_k a network of the
