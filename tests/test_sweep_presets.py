@@ -42,7 +42,7 @@ def test_the_exploration_preset_is_the_committed_study(tmp_path: Path) -> None:
 def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     configs = expand(SweepArgs(preset="exploration", out=tmp_path))
     names = list(by_path(configs, tmp_path))
-    assert len(configs) == 3 * 5 + 3 * 5 + 3 * 3 + 3 * 3 + 5 + 3
+    assert len(configs) == 3 * 5 + 3 * 5 + 3 * 3 + 3 * 3 + 5
     assert names[:3] == [f"MountainCarContinuous-v0/{a}/seed0" for a in ("ids", "sac", "sac-pink")]
     remedies = {"ids-apart", "ids-apart-twin", "ids-apart-prior3"}
     assert {n.split("/")[1] for n in names[15:30]} == remedies
@@ -66,14 +66,10 @@ def test_the_exploration_preset_has_its_stages_in_order(tmp_path: Path) -> None:
     twin = [c for c in configs if "ids-apart-twin" in str(c.out)]
     settings = {(c.target_pool, c.critics_per_member, c.target_subset, c.bootstrap_prob,
                  c.critic_prior_scale) for c in twin}  # fmt: skip
-    assert len(twin) == 8 + 5 + 3 and settings == {("own", 2, 2, 0.5, 0.0)}
-    # The optimistic backup over the twin-min: five MountainCar seeds, then three on Hopper.
-    assert {n.rsplit("/", 1)[0] for n in names[48:53]} == {
+    assert len(twin) == 8 + 5 and settings == {("own", 2, 2, 0.5, 0.0)}
+    # The optimistic backup over the twin-min: five MountainCar seeds, last.
+    assert {n.rsplit("/", 1)[0] for n in names[48:]} == {
         "MountainCarContinuous-v0/ids-apart-twin-backup10-cap1"
-    }
-    assert {n.rsplit("/", 1)[0] for n in names[53:]} == {"Hopper-v5/ids-apart-twin-backup10-cap1"}
-    assert {(c.env, c.steps, c.eval_every, c.eval_episodes) for c in configs[53:]} == {
-        ("Hopper-v5", 50_000, 5000, 10)
     }
     assert {(c.backup_optimism, c.backup_optimism_cap) for c in configs[48:]} == {(10.0, 1.0)}
     assert {c.backup_optimism for c in configs[:48]} == {0.0}

@@ -140,14 +140,9 @@ PRESETS: dict[str, dict[str, Any]] = {
                 steps=50_000,
                 overrides=_MOUNTAINCAR,
             ),
-            # ... and on dense Hopper-v5 beside ids (the rule's second half, 3 seeds, 50K).
-            dict(
-                algos=["ids-apart-twin-backup10-cap1"],
-                envs=["Hopper-v5"],
-                seeds=[0, 1, 2],
-                steps=50_000,
-                overrides=_STUDY_50K,
-            ),
+            # Its seeds 0-1 solved by 15K and lost the flag at 27.5K, their values at the
+            # bonus's ceiling gamma * cap / (1 - gamma) (docs/results/exploration/): not a
+            # default as it stands, so no Hopper stage for it.
         ],
     ),
     "ablations": dict(
