@@ -180,9 +180,11 @@ class AlgoConfig:
     gamma): 434 and 416), where ids's stay under it. So the ids preset keeps 'ensemble';
     'own' with critics_per_member 2 and target_subset 2 (a twin-min per member, SUNRISE's
     target, whose Hopper critics level off in the study; the exploration preset's arm
-    ids-apart-twin) is the fix under test: on MountainCarContinuous-v0 it solved none of
-    seeds 0-2 in 50K steps, its candidates' sigma about that of members apart's unsolved
-    seeds (0.047, 0.035, 0.074 at 7.5K; 0.005, 0.004, 0.007 at 50K); seeds 3-4 decide."""
+    ids-apart-twin) is the fix under test: on MountainCarContinuous-v0 it solved 1 of 5
+    seeds in 50K steps (seed 3, first at 17.5K, cand_sigma 0.63 at 10K against 0.03-0.07);
+    the other four kept about members apart's unsolved seeds' sigma (0.035-0.074 at 7.5K,
+    0.004-0.007 at 50K). One more seed than ids (one-sided Fisher p = 0.5) sends it to the
+    rule's dense Hopper-v5 half, not run yet; until then the preset keeps 'ensemble'."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
