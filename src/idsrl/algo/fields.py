@@ -183,8 +183,12 @@ class AlgoConfig:
     ids-apart-twin) is the fix under test: on MountainCarContinuous-v0 it solved 1 of 5
     seeds in 50K steps (seed 3, first at 17.5K, cand_sigma 0.63 at 10K against 0.03-0.07);
     the other four kept about members apart's unsolved seeds' sigma (0.035-0.074 at 7.5K,
-    0.004-0.007 at 50K). One more seed than ids (one-sided Fisher p = 0.5) sends it to the
-    rule's dense Hopper-v5 half, not run yet; until then the preset keeps 'ensemble'."""
+    0.004-0.007 at 50K). One more seed than ids (one-sided Fisher p = 0.5) sent it to the
+    rule's dense Hopper-v5 half (3 seeds, 50K), where the twin-min held the critics (final
+    q_mean 349, 185 and 205 against ids's 249, 187 and 248, under the value bound) but its
+    mean final return, 580 against 691, is more than the rule's 10% below (interval of the
+    difference -414 to +318; mean over evaluations 440 against 388): by the rule it stays
+    an option and the ids preset keeps 'ensemble', the paper's."""
     target_subset: int | None = None
     """|M|, the size of the random subset the target takes the min over. Preset: 2."""
     entropy_term: Literal["member", "own"] = "member"
