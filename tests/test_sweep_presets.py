@@ -1,5 +1,5 @@
 """Sweep grids beyond the plain product: arms (named algorithms), per-stage overrides and task
-directories, and the exploration preset, which must reproduce the committed study's runs."""
+directories, and the presets of the committed studies, which must reproduce their runs."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from idsrl.algo.config import Config, resolve, to_json_dict
 from idsrl.cli import main
 from idsrl.errors import ConfigError
 from idsrl.experiments.sweep import SweepArgs, expand
+from idsrl.experiments.sweep_runs import EXTERNAL_ALGOS
 
-RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "exploration"
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "results"
+RESULTS = DOCS / "exploration"
 #: Fields that say where and how a run was launched, not what it computes.
 LAUNCH = {"out", "progress", "threads", "seeds"}
 
@@ -22,20 +24,41 @@ def by_path(configs: list[Config], root: Path) -> dict[str, Config]:
     return {Path(str(c.out)).relative_to(root).as_posix(): c for c in configs}
 
 
-def test_the_exploration_preset_is_the_committed_study(tmp_path: Path) -> None:
-    """Every committed run of docs/results/exploration is a run of the preset with the very
-    settings it ran with; a field its config.json lacks (added later) is off in the preset."""
-    grid = by_path(expand(SweepArgs(preset="exploration", out=tmp_path)), tmp_path)
-    committed = sorted(RESULTS.glob("*/*/seed*/config.json"))
-    assert len(committed) >= 25
+#: A preset, its committed results tree, the pattern of its run directories there, the
+#: fewest runs the tree holds, and whether every run there is one of the preset's. The
+#: sensitivity tree also holds cells run by hand outside the preset's grid (eta10-k4, ...):
+#: only those of the grid are compared there. The first cells of the study and of the
+#: sensitivity study ran bfloat16 before their presets pinned float32 (their READMEs say
+#: which): their precision is not compared.
+COMMITTED = [
+    ("exploration", "exploration", "*/*/seed*/config.json", 25, True),
+    ("study", "study", "*/*/seed*/config.json", 20, True),
+    ("sensitivity-eta", "sensitivity", "*/*/*/seed*/config.json", 8, False),
+]
+UNPINNED = {"study": {"matmul_dtype"}, "sensitivity-eta": {"matmul_dtype"}}
+
+
+@pytest.mark.parametrize(("preset", "tree", "pattern", "least", "every"), COMMITTED)
+def test_a_preset_is_its_committed_study(
+    tmp_path: Path, preset: str, tree: str, pattern: str, least: int, every: bool
+) -> None:
+    """Every committed run of a preset's results tree is a run of the preset with the very
+    settings it ran with (so a changed algorithm preset changes no study that is under
+    way); a field its config.json lacks (added later) is off in the preset."""
+    grid = by_path(expand(SweepArgs(preset=preset, out=tmp_path)), tmp_path)  # type: ignore[arg-type]
+    root = DOCS / tree
+    committed = [p for p in sorted(root.glob(pattern))
+                 if every or p.parent.relative_to(root).as_posix() in grid]  # fmt: skip
+    assert len(committed) >= least
     for path in committed:
         record = json.loads(path.read_text())["config"]
-        name = path.parent.relative_to(RESULTS).as_posix()
-        assert name in grid, f"{name} is not a run of the exploration preset"
+        record["algo"] = EXTERNAL_ALGOS.get(record["algo"], record["algo"])  # sb3-sac: sac's
+        name = path.parent.relative_to(root).as_posix()
+        assert name in grid, f"{name} is not a run of the {preset} preset"
         mine = to_json_dict(grid[name])
         then = to_json_dict(resolve(Config(algo=record["algo"])))  # its preset's defaults
         for key, value in mine.items():
-            if key not in LAUNCH:
+            if key not in LAUNCH | UNPINNED.get(preset, set()):
                 assert record.get(key, then[key]) == value, (name, key)
 
 
