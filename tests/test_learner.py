@@ -10,7 +10,7 @@ import torch
 
 from idsrl.algo import acting
 from idsrl.algo.acting_stats import WEIGHT_OF
-from idsrl.algo.config import Config, resolve
+from idsrl.algo.config import ALGOS, Config, resolve
 from idsrl.algo.learner import EnsembleLearner
 from idsrl.core import formulas as fm
 from idsrl.core.buffer import Batch, ReplayBuffer, bootstrap_masks
@@ -191,7 +191,7 @@ def test_fixed_utd_runs_g_critic_updates() -> None:
     assert ids_fixed.update(_filled_buffer(8)) == 1
 
 
-@pytest.mark.parametrize("algo", ["ids", "ids-fixed", "sac", "sac-pink", "redq", "sunrise"])
+@pytest.mark.parametrize("algo", ALGOS)
 def test_one_update_changes_every_member(algo: str) -> None:
     learner = make_learner(algo)
     before_actor = [p.detach().clone() for p in learner.actor.parameters()]

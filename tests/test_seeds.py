@@ -11,13 +11,12 @@ import pytest
 import torch
 
 from idsrl.algo import acting
-from idsrl.algo.config import Config, resolve
+from idsrl.algo.config import ALGOS, Config, resolve
 from idsrl.algo.learner import EnsembleLearner
 from idsrl.core.buffer import ReplayBuffer, SeedReplay
 
 CPU = torch.device("cpu")
 OBS, ACT = 4, 2
-ALGOS = ["ids", "ids-fixed", "sac", "sac-pink", "redq", "sunrise"]
 
 
 def _config(algo: str, **changes: object) -> Config:
