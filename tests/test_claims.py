@@ -147,6 +147,27 @@ def test_claims_text_answers_each_claim_from_a_tree(tmp_path: Path) -> None:
     assert "(d) the return improves with N" in lines[3] and "not measured.**" in lines[3]
 
 
+def test_claims_d_and_e_read_their_own_trees(tmp_path: Path) -> None:
+    # The study's ids (N = 8, 100K steps) and the ablations' variants (50K steps): one tree each,
+    # so that no comparison mixes the lengths; together as one tree they are refused.
+    study, ablations = tmp_path / "study", tmp_path / "ablations"
+    rising = [float(10 * i) for i in range(10)]
+    for seed in (0, 1):
+        write_run(study, "Hopper-v5", "ids", seed, [r + 100 + seed for r in rising])
+        write_run(study, "Hopper-v5", "sunrise", seed, [r + 50 + seed for r in rising], 5, 0.5)
+        write_run(ablations / "default", "Hopper-v5", "ids", seed, [30.0 + seed] * 5)
+        write_run(ablations / "N4", "Hopper-v5", "ids", seed, [10.0 + seed] * 5, members=4)
+    lines = claims_text([study], [ablations]).splitlines()
+    assert "ids − sunrise on dense Hopper-v5 +50 [+49, +51] (2 and 2 seeds, ahead)" in lines[0]
+    assert lines[3].startswith("- **(d) the return improves with N and saturates at N = 8 "
+                               "(ids, dense Hopper-v5): supported so far")  # fmt: skip
+    # N = 8's late means (40K-50K) 30 and 31 against N = 4's 10 and 11.
+    assert "N = 8 − N = 4 +20 [+19, +21] (2 and 2 seeds, ahead)" in lines[3]
+    assert "(runs of 100K steps; (d) and (e): runs of 50K steps)" in lines[-1]
+    with pytest.raises(ConfigError, match="end at different steps"):
+        claims_text([study, ablations])
+
+
 def test_a_comparison_across_precisions_says_so() -> None:
     f32 = [result(1.0), result(2.0)]
     bf16 = [dataclasses.replace(r, precision="bf16-implicit") for r in (result(9.0), result(10.0))]

@@ -15,6 +15,11 @@ its steps (:func:`late_return`; 80K-100K of a 100K run), and compares groups of 
 :data:`MIN_SEEDS` runs on a side is *not measured*. A claim is *supported* only when every
 comparison it needs is measured and goes its way; *not supported* as soon as one measured
 comparison does not (and *contradicted* where an interval lies wholly on the other side).
+
+Claims (d) and (e) vary ids's N and beta on dense Hopper-v5 in their own grid (``idsrl sweep
+--preset ablations``, 50K steps), whose default variant is the same ids as the study's 100K
+runs: :func:`claims_text` reads them from their own trees (``ablations``), so that no
+comparison mixes the two grids' lengths.
 """
 
 from __future__ import annotations
@@ -275,12 +280,15 @@ CLAIMS: dict[str, tuple[str, Callable[[Results], list[Comparison]]]] = {
 }
 
 
-def claims_text(paths: list[Path]) -> str:
-    """One Markdown bullet per claim: its status, then each comparison it needs."""
+def claims_text(paths: list[Path], ablations: list[Path] | None = None) -> str:
+    """One Markdown bullet per claim: its status, then each comparison it needs. Claims (a)-(c)
+    read the runs under ``paths``; (d) and (e) those under ``ablations`` when given (the
+    ``ablations`` preset's grid), else ``paths`` too."""
     res = Results(read_result(run) for run in find_runs(paths))
+    res_de = res if ablations is None else Results(read_result(r) for r in find_runs(ablations))
     lines = []
     for key, (claim, comparisons_of) in CLAIMS.items():
-        comparisons = comparisons_of(res)
+        comparisons = comparisons_of(res_de if key in ("d", "e") else res)
         status = claim_status(comparisons)
         measured = [c.sentence() for c in comparisons if c.verdict != UNMEASURED]
         missing = [c.text for c in comparisons if c.verdict == UNMEASURED]
@@ -290,11 +298,18 @@ def claims_text(paths: list[Path]) -> str:
         if missing:
             text += f" Not measured (under {MIN_SEEDS} seeds a side): " + ", ".join(missing) + "."
         lines.append(text)
-    steps = ", ".join(f"{s // 1000}K" for s in res.last_steps)
+    steps = f"{lengths(res.last_steps)} steps"
+    if res_de is not res:
+        steps += f"; (d) and (e): runs of {lengths(res_de.last_steps)} steps"
     lines += ["", f"Statistic: each run's mean evaluation return over its last "
-              f"{100 - round(100 * LATE_FROM)}% of steps (runs of {steps} steps); b − a: the "
+              f"{100 - round(100 * LATE_FROM)}% of steps (runs of {steps}); b − a: the "
               "difference of the means over seeds and its 95% percentile bootstrap interval "
               "(10,000 resamples of the runs, seed 0); a gain: late return minus the run's "
               "first evaluation (after the random warm-up), paired per run; ahead / behind: "
               "the interval lies above / below 0."]  # fmt: skip
     return "\n".join(lines)
+
+
+def lengths(last_steps: list[int]) -> str:
+    """The run lengths in thousands of steps, e.g. '50K, 100K'."""
+    return ", ".join(f"{s // 1000}K" for s in last_steps)
