@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,9 @@ from idsrl.experiments.sweep_sizes import (
     estimate,
     pool_minutes,
     read_finished,
+    read_pace,
     summary,
+    transfer,
 )
 
 
@@ -84,6 +87,71 @@ def test_runs_on_this_cpu_with_this_thread_count_come_first() -> None:
     assert found is not None and found.minutes == 145.0 and not found.elsewhere
     text = summary([found], done, workers=1, here=("EPYC AVX2", 1))
     assert text.endswith("(CPUs: EPYC AVX2, EPYC AVX512; this machine: EPYC AVX2, 1 thread a run)")
+
+
+def test_an_estimate_from_another_setting_is_scaled_by_the_cells_that_ran_both_ways() -> None:
+    """ids has run only in bfloat16 on an unrecorded machine; sunrise and ids-fixed ran there
+    and in float32 on one AVX2 thread: their ratios carry ids's minutes over to float32."""
+    bf16, avx2 = ("unrecorded", 0), ("EPYC AVX2", 1)
+
+    def run(path: str, minutes: float, dtype: str, where: tuple[str, int]) -> Finished:
+        return Finished(tuple(path.split("/")), 100, minutes, where[0], dtype, where[1])
+
+    done = [
+        run("H/ids/seed0", 80.0, "bfloat16", bf16),
+        run("H/ids/seed1", 120.0, "bfloat16", bf16),
+        # Hopper sunrise: 70 -> 91 (x1.3); ids-fixed: medians 75 and 120 (x1.6).
+        run("H/sunrise/seed0", 70.0, "bfloat16", bf16),
+        run("H/sunrise/seed1", 91.0, "float32", avx2),
+        run("H/ids-fixed/seed0", 75.0, "bfloat16", bf16),
+        run("H/ids-fixed/seed1", 110.0, "float32", avx2),
+        run("H/ids-fixed/seed2", 130.0, "float32", avx2),
+        # Ran float32 on AVX2 only: no ratio from it.
+        run("W/sac/seed0", 60.0, "float32", avx2),
+        # Float32 but on another machine: not the run's setting, not ids's either.
+        run("A/sunrise/seed0", 500.0, "float32", ("Xeon AVX512", 1)),
+    ]
+    ids_runs = [d for d in done if d.path[1] == "ids"]
+    scale, cells = transfer(ids_runs, "float32", avx2, done)
+    assert cells == 2 and scale == pytest.approx((1.3 + 1.6) / 2)
+    found = estimate(("W", "ids", "seed0"), 100, "float32", done, avx2)
+    # The median of ids's two runs, 100 min, times 1.45.
+    assert found is not None and found.minutes == pytest.approx(145.0)
+    assert describe(found) == (
+        "~145 min (algo, 2 runs, another precision, none on this CPU and thread count, "
+        "x1.45 from 2 cells run both ways)"
+    )
+    # No cell ran both ways: unscaled, and the listing says nothing of a scale.
+    assert transfer(ids_runs, "float32", ("Xeon AVX512", 2), done) == (1.0, 0)
+    found = estimate(("W", "ids", "seed0"), 100, "float32", done, ("Xeon AVX512", 2))
+    assert found is not None and found.minutes == 100.0 and "from" not in describe(found)
+    # A run sized by its own setting's runs is not scaled.
+    found = estimate(("H", "sunrise", "seed2"), 100, "float32", done, avx2)
+    assert found is not None and (found.minutes, found.scale_cells) == (91.0, 0)
+
+
+def test_a_partial_run_on_this_machine_is_sized_by_its_own_last_interval(tmp_path: Path) -> None:
+    record = {"config": {"matmul_dtype": "float32", "learning_starts": 50},
+              "hardware": {"cpu": {"model": "EPYC", "torch_capability": "AVX2"},
+                           "torch_threads": 1}}  # fmt: skip
+    (tmp_path / "config.json").write_text(json.dumps(record))
+    (tmp_path / "metrics.csv").write_text("step,wall_time\n50,6.0\n100,606.0\n")
+    # 50 steps in 600 s: 0.2 min a step; 300 steps left -> 60 min, before any finished run.
+    assert read_pace(tmp_path, ("EPYC AVX2", 1)) == pytest.approx(0.2)
+    found = estimate(("Hopper-v5", "ids", "seed3"), 300, "float32", DONE, None, 0.2)
+    assert found is not None and found.minutes == pytest.approx(60.0)
+    assert describe(found) == "~60 min (own pace)"
+    # Another machine or thread count, or no machine told: no pace of its own.
+    assert read_pace(tmp_path, ("EPYC AVX2", 2)) is None
+    assert read_pace(tmp_path, None) is None
+    # An interval that starts before learning_starts (random actions, no updates) is no pace.
+    (tmp_path / "metrics.csv").write_text("step,wall_time\n25,3.0\n50,6.0\n")
+    assert read_pace(tmp_path, ("EPYC AVX2", 1)) is None
+    # One row, or none, is no interval.
+    (tmp_path / "metrics.csv").write_text("step,wall_time\n50,6.0\n")
+    assert read_pace(tmp_path, ("EPYC AVX2", 1)) is None
+    (tmp_path / "metrics.csv").unlink()
+    assert read_pace(tmp_path, ("EPYC AVX2", 1)) is None
 
 
 def test_the_summary_adds_up_the_runs_and_names_the_cpus() -> None:
@@ -165,3 +233,16 @@ def test_the_dry_run_lists_each_new_run_with_its_estimate(
     assert main(flags) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if "sac/seed1" in x)
     assert line.split()[0] == "partial" and line.endswith("~2 min (cell, 1 run" + elsewhere)
+    # Its own log says this machine ran it, 20 steps in 240 s past learning_starts: its
+    # own pace, 0.2 min a step, sizes its 30 steps left at 6 min.
+    from idsrl.core.precision import cpu_record
+
+    seed1 = out / "Pendulum-v1" / "sac" / "seed1"
+    threads = max(1, (os.cpu_count() or 1) // 2)  # --workers 2 without --threads-per-run
+    record = {"config": {"matmul_dtype": "float32", "learning_starts": 20},
+              "hardware": {"cpu": cpu_record(), "torch_threads": threads}}  # fmt: skip
+    (seed1 / "config.json").write_text(json.dumps(record))
+    (seed1 / "metrics.csv").write_text("step,wall_time\n20,60.0\n40,300.0\n")
+    assert main(flags) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "sac/seed1" in x)
+    assert line.split()[0] == "partial" and line.endswith("~6 min (own pace)")

@@ -292,7 +292,7 @@ def _print_listing(
 ) -> None:
     """One line per run (its state, or 'skip' outside ``--only``), an unfinished picked run
     with its expected minutes (:mod:`idsrl.experiments.sweep_sizes`; a partial one's for the
-    steps after its checkpoint), then their total."""
+    steps after its checkpoint, at its own pace where it ran here), then their total."""
     done = []
     for config, state in zip(configs, states, strict=True):
         if state == "done":
@@ -309,7 +309,8 @@ def _print_listing(
         if keep and state != "done":
             left = config.steps - (checkpoint_step(config) if state == "partial" else 0)
             parts = _grid_parts(args, config)
-            found = sweep_sizes.estimate(parts, left, config.matmul_dtype, done, here)
+            own = sweep_sizes.read_pace(Path(str(config.out)), here) if state == "partial" else None
+            found = sweep_sizes.estimate(parts, left, config.matmul_dtype, done, here, own)
             estimates.append(found)
             line += f"  {sweep_sizes.describe(found)}"
         print(line)

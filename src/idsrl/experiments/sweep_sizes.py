@@ -1,18 +1,23 @@
 """How long a sweep's unfinished runs should take, judged by its finished ones (the listing of
 ``idsrl sweep``, ``--dry-run`` included).
 
-A run's estimate is the median final ``wall_time`` of the finished runs of its cell (same
-path under OUT but for the seed: variant, task and algorithm), scaled to its steps; without
-one, the median over the finished runs of its algorithm on any task, per step, times its
-steps. Finished runs of the run's own precision (``matmul_dtype``) come first; where there
-are none, those of another precision are used and the estimate says so. Within those, runs
-that ran on this machine's CPU model and SIMD capability with the thread count the run will
-get (config.json's ``hardware.cpu`` and ``torch_threads``) come first: an AVX2-only CPU can
-take twice an AVX512 one's minutes, and one thread twice two's. Where none did, the others
-are used and the estimate says so. Beside another load it can still be off by a factor of
-two either way, so the listing names the CPUs it is judged by. A partial run is sized for
-the steps after its checkpoint. A seed that trained packed with others (``--seeds``) carries
-its process's time, which overstates a lone run.
+A partial run that last trained on this machine's CPU with the thread count it will get is
+sized by its own pace: the minutes a step of its last logged interval past ``learning_starts``
+took, times the steps after its checkpoint (an ids run whose dynamic UTD is still rising takes
+longer). Any other run's estimate is the median final ``wall_time`` of the finished runs of
+its cell (same path under OUT but for the seed: variant, task and algorithm), scaled to its
+steps; without one, the median over the finished runs of its algorithm on any task, per step,
+times its steps. Finished runs of the run's own precision (``matmul_dtype``) come first; where
+there are none, those of another precision are used and the estimate says so. Within those,
+runs that ran on this machine's CPU model and SIMD capability with the thread count the run
+will get (config.json's ``hardware.cpu`` and ``torch_threads``) come first: an AVX2-only CPU
+can take twice an AVX512 one's minutes, and one thread twice two's. Where none did, the others
+are used, the estimate says so, and it is scaled by how much slower (or faster) the run's own
+setting (precision, CPU and threads) was than theirs on the cells that ran both ways: the
+median over those cells of the ratio of their medians per step (:func:`transfer`). Beside
+another load it can still be off by a factor of two either way, so the listing names the CPUs
+it is judged by. A seed that trained packed with others (``--seeds``) carries its process's
+time, which overstates a lone run.
 """
 
 from __future__ import annotations
@@ -107,6 +112,10 @@ class Estimate:
     elsewhere: bool = False
     """Whether none of them ran on this machine's CPU with the run's thread count (only
     where :func:`estimate` was told this machine's)."""
+    scale: float = 1.0
+    """The factor from those runs' setting to the run's own (:func:`transfer`), applied."""
+    scale_cells: int = 0
+    """How many cells ran both ways to give ``scale`` (0: none, unscaled)."""
 
 
 def estimate(
@@ -115,11 +124,15 @@ def estimate(
     dtype: str,
     done: Sequence[Finished],
     here: tuple[str, int] | None = None,
+    own: float | None = None,
 ) -> Estimate | None:
     """The expected minutes of the run at ``path`` (parts under OUT) of ``steps`` steps in
     precision ``dtype``, from the finished runs ``done``; None where no finished run has its
     algorithm. ``here``: this machine's CPU (:func:`cpu_name`) and the run's thread count,
-    whose finished runs come first within a precision."""
+    whose finished runs come first within a precision. ``own``: a partial run's own minutes
+    a step on this machine (:func:`read_pace`), which comes before all of them."""
+    if own is not None:
+        return Estimate(own * steps, "own pace", 1)
     for same in (True, False):
         pool = [d for d in done if d.steps > 0 and (d.dtype == dtype) == same]
         for local in (True, False) if here is not None else (False,):
@@ -129,24 +142,84 @@ def estimate(
                 runs = [d for d in kept if match(d)]
                 if runs:
                     per_step = statistics.median(d.minutes / d.steps for d in runs)
+                    elsewhere = here is not None and not local
+                    scale, cells = (1.0, 0)
+                    if elsewhere or not same:
+                        scale, cells = transfer(runs, dtype, here, done)
                     return Estimate(
-                        per_step * steps,
+                        per_step * steps * scale,
                         basis,
                         len(runs),
                         other_dtype=not same,
-                        elsewhere=here is not None and not local,
+                        elsewhere=elsewhere,
+                        scale=scale,
+                        scale_cells=cells,
                     )
     return None
 
 
+def transfer(
+    runs: Sequence[Finished],
+    dtype: str,
+    here: tuple[str, int] | None,
+    done: Sequence[Finished],
+) -> tuple[float, int]:
+    """How many times the minutes a step of ``runs`` a run in precision ``dtype`` on ``here``
+    (CPU and threads; any machine where None) should take, with the number of cells it rests
+    on: over the cells of ``done`` that have finished runs both in that setting and in one of
+    ``runs``' settings (precision, CPU, threads), the median of the ratio of the two medians
+    per step. (1.0, 0) where no cell ran both ways."""
+
+    def target(d: Finished) -> bool:
+        return d.dtype == dtype and (here is None or (d.cpu, d.threads) == here)
+
+    sources = {(d.dtype, d.cpu, d.threads) for d in runs}
+    ratios = []
+    for cell in sorted({d.path[:-1] for d in done}):
+        ran = [d for d in done if d.path[:-1] == cell and d.steps > 0]
+        mine = [d.minutes / d.steps for d in ran if target(d)]
+        theirs = [d.minutes / d.steps for d in ran
+                  if not target(d) and (d.dtype, d.cpu, d.threads) in sources]  # fmt: skip
+        if mine and theirs:
+            ratios.append(statistics.median(mine) / statistics.median(theirs))
+    return (statistics.median(ratios), len(ratios)) if ratios else (1.0, 0)
+
+
+def read_pace(run_dir: Path, here: tuple[str, int] | None) -> float | None:
+    """A partial run's own minutes a step: its metrics.csv's last interval (the last two
+    rows), where that interval starts at or past its ``learning_starts`` and its config.json
+    records this machine (``here``: CPU and threads); None otherwise."""
+    import csv
+
+    record = _record(run_dir / "config.json")
+    if here is None or (_cpu(record), _threads(record)) != here:
+        return None
+    config = record.get("config")
+    starts = config.get("learning_starts", 0) if isinstance(config, dict) else 0
+    try:
+        with open(run_dir / "metrics.csv") as handle:
+            rows = list(csv.DictReader(handle))[-2:]
+        (s0, w0), (s1, w1) = ((float(r["step"]), float(r["wall_time"])) for r in rows)
+    except (OSError, KeyError, TypeError, ValueError):  # no file, too few rows, no columns
+        return None
+    if s0 < float(starts) or s1 <= s0 or w1 <= w0:
+        return None
+    return (w1 - w0) / 60.0 / (s1 - s0)
+
+
 def describe(found: Estimate | None) -> str:
-    """One listing column: '~47 min (cell, 3 runs)', or '? min (no finished run of its
-    algorithm)'."""
+    """One listing column: '~47 min (cell, 3 runs)', '~129 min (own pace)', '~105 min (algo,
+    6 runs, another precision, x1.35 from 4 cells run both ways)', or '? min (no finished
+    run of its algorithm)'."""
     if found is None:
         return "? min (no finished run of its algorithm)"
     runs = _count(found.runs, "run")
     other = ", another precision" if found.other_dtype else ""
+    if found.basis == "own pace":
+        return f"~{found.minutes:.0f} min (own pace)"
     other += ", none on this CPU and thread count" if found.elsewhere else ""
+    if found.scale_cells:
+        other += f", x{found.scale:.2f} from {_count(found.scale_cells, 'cell')} run both ways"
     return f"~{found.minutes:.0f} min ({found.basis}, {runs}{other})"
 
 
