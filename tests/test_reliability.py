@@ -32,6 +32,7 @@ from idsrl.cli import main
 from idsrl.errors import CheckpointError, IdsrlError, NonFiniteError, TrainingInterrupted
 from idsrl.training.checkpoint import (
     CheckpointFallbackWarning,
+    checkpoint_path,
     list_checkpoints,
     load_latest,
     read_checkpoint,
@@ -156,6 +157,29 @@ def test_sigint_checkpoints_and_resume_continues_exactly(
     steps = _tb_steps(out)
     assert [s for s, _ in steps] == [100, 200, 300]
     assert [v for _, v in steps] == pytest.approx([r["eval_return_mean"] for r in reference])
+
+
+def test_a_stop_between_evaluations_keeps_the_training_time_since_the_last_row(
+    tmp_path: Path, reference: list[dict[str, float]]
+) -> None:
+    """Stopped at step 150, half-way between the rows of 100 and 200: its checkpoint's
+    elapsed counts the 50 steps after the row (and the periodic one at 120 the 20), so the
+    resumed run's wall_time adds both parts and its rate at 200 is over both."""
+    out = tmp_path / "run"
+    idsrl_faults.ARMED[:] = [int(signal.SIGTERM)]
+    config = cfg(out, env_kwargs={"fault": "signal", "at": 150})
+    with pytest.raises(TrainingInterrupted):
+        train(config)
+    row_100 = float(read_csv(out / "metrics.csv")[-1]["wall_time"])
+    at_120 = read_checkpoint(checkpoint_path(out, 120))["elapsed"]
+    at_150 = read_checkpoint(checkpoint_path(out, 150))["elapsed"]
+    assert row_100 < at_120 < at_150
+    train(resume_config(out), resume=True)
+    rows = read_csv(out / "metrics.csv")
+    assert comparable(rows) == comparable(reference)
+    wall = [float(r["wall_time"]) for r in rows]
+    assert wall[0] == row_100 and wall[1] > at_150
+    assert float(rows[1]["env_steps_per_s"]) == pytest.approx(100 / (wall[1] - wall[0]))
 
 
 def test_sigterm_without_run_dir_and_exit_code() -> None:

@@ -111,7 +111,7 @@ class Trainer:
             for run, run_dir, state in zip(self.runs, self.dirs, loaded, strict=True):
                 run.restore(run_dir, state)
         self.guards = [NonFiniteGuard(run, d) for run, d in zip(self.runs, self.dirs, strict=True)]
-        self._row_time = 0.0  # training seconds since the last row (not checkpointed)
+        self._tick = time.perf_counter()  # when the training time not yet clocked began
 
     @property
     def step(self) -> int:
@@ -126,7 +126,7 @@ class Trainer:
         with contextlib.ExitStack() as stack:
             records = [stack.enter_context(self._records(i)) for i in range(len(self.runs))]
             stop = stack.enter_context(StopSignals())
-            tick = time.perf_counter()
+            self._tick = time.perf_counter()
             while self.step < c.steps:
                 self.env_step()
                 if self.step >= c.learning_starts:
@@ -138,18 +138,16 @@ class Trainer:
                 last = self.step == c.steps
                 checkpoint_due = c.checkpoint_every > 0 and self.step % c.checkpoint_every == 0
                 if self.step % c.eval_every == 0 or last:
-                    lap = time.perf_counter() - tick
-                    for run in self.runs:
-                        run.elapsed += lap
-                    self._row_time += lap
+                    self._clock()
                     rows = self.evaluate(consume=self.step % c.eval_every == 0)
                     for run, r, row in zip(self.runs, records, rows, strict=True):
                         run.metrics.append(row)
                         r.write(self.step, row)
                     if checkpoint_due or last:
                         self.save_checkpoints()
-                    tick = time.perf_counter()
+                    self._tick = time.perf_counter()  # evaluations are not training time
                 elif checkpoint_due:
+                    self._clock()
                     self.save_checkpoints()
                 if stop.signum is not None and self.step < c.steps:
                     self._stop(stop.signum)
@@ -234,7 +232,8 @@ class Trainer:
         for i, (run, evaluation) in enumerate(zip(self.runs, evaluations, strict=True)):
             self._guarded(i, self.guards[i].check_evaluation, evaluation)
             steps = run.step - (int(run.metrics[-1]["step"]) if run.metrics else 0)
-            rate = steps / self._row_time if self._row_time else 0.0  # this run's steps
+            since = run.elapsed - (float(run.metrics[-1]["wall_time"]) if run.metrics else 0.0)
+            rate = steps / since if since > 0 else 0.0  # this run's steps, resumes included
             buffer = self.buffers[i]
             stored = buffer.fields()
             coverage = buffer_coverage(self.grid, stored["obs"][: len(buffer)])
@@ -244,8 +243,6 @@ class Trainer:
                                     stats[i], coverage, bound))  # fmt: skip
             if consume:
                 run.stats = HostStats()
-        if consume:
-            self._row_time = 0.0
         return rows
 
     # --- checkpoints and stopping ----------------------------------------------------------
@@ -274,7 +271,17 @@ class Trainer:
                 raise
             raise NonFiniteError(f"seed {self.seeds[i]}: {exc}") from exc
 
+    def _clock(self) -> None:
+        """Add the training time since the last call (or the loop's start, or the last
+        evaluation's end) to every run's ``elapsed``, so that a checkpoint taken between
+        evaluations carries it and a resumed run's wall_time and rate count it."""
+        now = time.perf_counter()
+        for run in self.runs:
+            run.elapsed += now - self._tick
+        self._tick = now
+
     def _stop(self, signum: int) -> NoReturn:
+        self._clock()
         if self.dirs[0] is not None and not all(run.at_checkpoint() for run in self.runs):
             self.save_checkpoints()
         # The directory --resume takes: the run's own, or the --seeds process's OUT.
