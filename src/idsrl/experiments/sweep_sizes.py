@@ -213,10 +213,10 @@ def describe(found: Estimate | None) -> str:
     run of its algorithm)'."""
     if found is None:
         return "? min (no finished run of its algorithm)"
-    runs = _count(found.runs, "run")
-    other = ", another precision" if found.other_dtype else ""
     if found.basis == "own pace":
         return f"~{found.minutes:.0f} min (own pace)"
+    runs = _count(found.runs, "run")
+    other = ", another precision" if found.other_dtype else ""
     other += ", none on this CPU and thread count" if found.elsewhere else ""
     if found.scale_cells:
         other += f", x{found.scale:.2f} from {_count(found.scale_cells, 'cell')} run both ways"
