@@ -34,6 +34,7 @@ COMMITTED = [
     ("exploration", "exploration", "*/*/seed*/config.json", 25, True),
     ("study", "study", "*/*/seed*/config.json", 20, True),
     ("sensitivity-eta", "sensitivity", "*/*/*/seed*/config.json", 8, False),
+    ("ablations", "ablations", "*/*/*/seed*/config.json", 1, True),
 ]
 UNPINNED = {"study": {"matmul_dtype"}, "sensitivity-eta": {"matmul_dtype"}}
 
