@@ -182,7 +182,8 @@ def main() -> None:
         nargs="+",
         metavar="NAME",
         default=[*RULE_STATISTICS, LATE],
-        help="--brief: the statistics to show, in order, from: " + "; ".join(STATISTICS),
+        help="--brief: the statistics to show, in order, from: "
+        + "; ".join(STATISTICS).replace("%", "%%"),
     )
     parser.add_argument(
         "--task",

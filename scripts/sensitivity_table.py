@@ -109,7 +109,7 @@ def main() -> None:
     )
     parser.add_argument("--baseline", type=Path,
                         help="a cell directory: add the column 'final return − <its variant>' "
-                        "with the 95% bootstrap interval (blank on its own row)")  # fmt: skip
+                        "with the 95%% bootstrap interval (blank on its own row)")  # fmt: skip
     args = parser.parse_args()
     unknown = [n for n in args.columns if n not in names]
     if unknown:
